@@ -1,0 +1,1 @@
+"""The task library and hierarchy that many foragers share."""
