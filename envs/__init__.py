@@ -1,0 +1,38 @@
+"""PettingZoo parallel environments for LMDP foraging: a corridor and rooms of foragers.
+
+Importing this package registers, for both ``"parallel"`` and ``"aec"``:
+
+* ``mlmdp/corridor-v0`` -> :mod:`envs.corridor_v0`
+* ``mlmdp/rooms_foraging-v0`` -> :mod:`envs.rooms_foraging_v0`
+* ``mlmdp/grid_foraging-v0`` -> :mod:`envs.grid_foraging_v0`
+
+so ``import envs; pettingzoo.make("parallel", "mlmdp/rooms_foraging-v0", n_agents=4)`` works.
+"""
+
+from __future__ import annotations
+
+import pettingzoo
+
+from envs import corridor_v0, grid_foraging_v0, rooms_foraging_v0
+from envs.layout import GridLayout
+
+__all__ = ["GridLayout", "corridor_v0", "grid_foraging_v0", "rooms_foraging_v0"]
+
+ENVIRONMENTS = {
+    "mlmdp/corridor-v0": "envs.corridor_v0",
+    "mlmdp/rooms_foraging-v0": "envs.rooms_foraging_v0",
+    "mlmdp/grid_foraging-v0": "envs.grid_foraging_v0",
+}
+
+
+def _register() -> None:
+    """Register every environment once (a re-import does not warn about overriding)."""
+    entry_points = {"parallel": "parallel_env", "aec": "env"}
+    registries = {"parallel": pettingzoo.parallel_registry, "aec": pettingzoo.aec_registry}
+    for env_id, module in ENVIRONMENTS.items():
+        for env_type, factory in entry_points.items():
+            if env_id not in registries[env_type]:
+                pettingzoo.register(env_type, env_id, entry_point=f"{module}:{factory}")
+
+
+_register()

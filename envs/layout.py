@@ -54,7 +54,8 @@ def _read_only(array: np.ndarray) -> np.ndarray:
 class GridLayout:
     """A grid world parsed from a text map (see the module docstring for the format).
 
-    Two layouts are equal when their maps are equal. All arrays are read-only.
+    Two layouts are equal when their maps are equal; ``text`` holds the map normalised (no
+    indentation, trailing spaces or surrounding blank lines). All arrays are read-only.
 
     Args:
         text: the map, one line per row. Common indentation and blank lines before the
@@ -126,6 +127,7 @@ class GridLayout:
             for row in move_table
         )
         set_field = object.__setattr__
+        set_field(self, "text", "\n".join("".join(row) for row in grid))
         set_field(self, "rows", int(rows))
         set_field(self, "cols", int(cols))
         set_field(self, "n_states", n_states)

@@ -50,3 +50,25 @@ __all__ += [
     "solve_full_basis",
     "solve_task_basis",
 ]
+
+from mlmdp_marl.experience import Experience  # noqa: E402
+from mlmdp_marl.zlearning import (  # noqa: E402
+    Transitions,
+    ZLearningResult,
+    learning_rate,
+    multitask_z_update,
+    sample_transitions,
+    z_learning,
+    z_update,
+)
+
+__all__ += [
+    "Experience",
+    "Transitions",
+    "ZLearningResult",
+    "learning_rate",
+    "multitask_z_update",
+    "sample_transitions",
+    "z_learning",
+    "z_update",
+]

@@ -42,7 +42,9 @@ def as_csr(value: object, name: str) -> sp.csr_array:
     return matrix
 
 
-def as_finite_array(value: object, name: str, *, shape: tuple[int, ...] | None = None) -> np.ndarray:
+def as_finite_array(
+    value: object, name: str, *, shape: tuple[int, ...] | None = None
+) -> np.ndarray:
     """Return a float64 copy of ``value``; reject NaN and +-inf and a wrong shape."""
     array = _as_float_array(value, name)
     if shape is not None and array.shape != shape:

@@ -91,7 +91,13 @@ class LMDP:
             )
         temperature = as_positive_float(self.temperature, "temperature")
         boundary = as_index_array(self.boundary_states, "boundary_states", n_states=n_rows)
-        reward = np.array(self.state_reward, dtype=np.float64).ravel()
+        try:
+            reward = np.array(self.state_reward, dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise TypeError(
+                f"state_reward must be a numeric array of shape ({n_rows},); got "
+                f"{type(self.state_reward).__name__}"
+            ) from error
         if reward.shape != (n_rows,):
             raise ValueError(
                 f"state_reward must have shape ({n_rows},); got {np.shape(self.state_reward)}"
@@ -101,8 +107,9 @@ class LMDP:
         interior = np.flatnonzero(~is_boundary)
         if np.any(~np.isfinite(reward[interior])):
             bad = interior[~np.isfinite(reward[interior])][0]
-            raise ValueError(f"state_reward must be finite at interior states; state {bad} is "
-                             f"{reward[bad]}")
+            raise ValueError(
+                f"state_reward must be finite at interior states; state {bad} is {reward[bad]}"
+            )
         if np.any(np.isnan(reward[boundary])) or np.any(reward[boundary] == np.inf):
             raise ValueError("state_reward at boundary states must be finite or -inf; got NaN/+inf")
         sums = np.asarray(matrix.sum(axis=1)).ravel()

@@ -65,10 +65,12 @@ class LMDPSolution:
     n_iter: int = 1
     converged: bool = True
 
+    temperature: float = 1.0
+
     @property
     def cost_to_go(self) -> np.ndarray:
-        """v = -lambda log z is not stored; this is -log z (lambda = 1 units)."""
-        return -self.log_desirability
+        """v = -lambda log z, the cost-to-go, same shape as ``desirability``."""
+        return -self.temperature * self.log_desirability
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +89,8 @@ class Factorization:
 
     def solve_interior(self, right_hand_side: np.ndarray) -> tuple[np.ndarray, int, bool]:
         """Solve ``(I - M_I R_II) x = b`` for b of shape (n_interior,) or (n_interior, k)."""
+        if right_hand_side.shape[0] == 0:
+            return np.zeros_like(right_hand_side), 0, True
         if self.method == "lu":
             return self.lu.solve(np.ascontiguousarray(right_hand_side)), 1, True
         return _iterative_solve(self.system, right_hand_side, self.rtol, self.max_iter)
@@ -115,7 +119,7 @@ def factorize(
         sp.eye_array(lmdp.n_interior, format="csc") - sp.diags_array(m) @ lmdp.interior_interior
     )
     lu = None
-    if method == "lu" and lmdp.n_interior > 0:
+    if method == "lu" and lmdp.n_interior > 0:  # (no interior: nothing to factor)
         lu = spla.splu(
             system,
             permc_spec="MMD_AT_PLUS_A",
@@ -140,7 +144,12 @@ def _iterative_solve(
             count[0] += 1
 
         x, info = spla.bicgstab(
-            system, columns[:, j], rtol=rtol, atol=0.0, maxiter=max_iter, M=preconditioner,
+            system,
+            columns[:, j],
+            rtol=rtol,
+            atol=0.0,
+            maxiter=max_iter,
+            M=preconditioner,
             callback=callback,
         )
         out[:, j] = x
@@ -158,7 +167,13 @@ def _iterative_solve(
 def _boundary_values(lmdp: LMDP, boundary_desirability: object | None) -> np.ndarray:
     if boundary_desirability is None:
         return np.array(lmdp.boundary_desirability)
-    values = np.array(boundary_desirability, dtype=np.float64)
+    try:
+        values = np.array(boundary_desirability, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise TypeError(
+            f"boundary_desirability must be a numeric array; got "
+            f"{type(boundary_desirability).__name__}"
+        ) from error
     if values.ndim not in (1, 2) or values.shape[0] != lmdp.n_boundary:
         raise ValueError(
             f"boundary_desirability must have shape ({lmdp.n_boundary},) or "
@@ -209,15 +224,23 @@ def solve_desirability(
     z[lmdp.boundary_states] = z_boundary
     with np.errstate(divide="ignore"):
         log_z = np.log(z)
-    underflow = z_boundary.ndim == 1 and _underflows(lmdp, z, z_boundary)
+    if boundary_desirability is None:
+        log_boundary = lmdp.state_reward[lmdp.boundary_states] / lmdp.temperature
+    else:
+        with np.errstate(divide="ignore"):
+            log_boundary = np.log(z_boundary)
+    underflow = z_boundary.ndim == 1 and (
+        _underflows(lmdp, z, z_boundary)
+        or bool(np.any(np.isfinite(log_boundary) & (z_boundary == 0)))
+    )
     if log_space is None:
         log_space = underflow
     if log_space:
         if z_boundary.ndim != 1:
             raise ValueError("log_space solves take one task (boundary_desirability of 1 dim)")
-        log_z = _log_sweep(lmdp, z_boundary)
+        log_z = _log_sweep(lmdp, log_boundary)
         z = np.exp(log_z)
-    return LMDPSolution(z, log_z, factorization.method, n_iter, converged)
+    return LMDPSolution(z, log_z, factorization.method, n_iter, converged, lmdp.temperature)
 
 
 def _underflows(lmdp: LMDP, z: np.ndarray, z_boundary: np.ndarray) -> bool:
@@ -230,7 +253,7 @@ def _underflows(lmdp: LMDP, z: np.ndarray, z_boundary: np.ndarray) -> bool:
     return bool(np.log(positive.min()) - np.log(z_boundary.max()) < -_ACCEPT_BELOW_SCALE)
 
 
-def _log_sweep(lmdp: LMDP, z_boundary: np.ndarray) -> np.ndarray:
+def _log_sweep(lmdp: LMDP, log_boundary: np.ndarray) -> np.ndarray:
     """Exact log-desirability by a sweep of rescaled solves, for one task.
 
     Known states K start as the boundary. Each round solves the first-exit problem on the unknown
@@ -241,8 +264,7 @@ def _log_sweep(lmdp: LMDP, z_boundary: np.ndarray) -> np.ndarray:
     """
     n = lmdp.n_states
     log_z = np.full(n, -np.inf)
-    with np.errstate(divide="ignore"):
-        log_z[lmdp.boundary_states] = np.log(z_boundary)
+    log_z[lmdp.boundary_states] = log_boundary
     known = np.zeros(n, dtype=bool)
     known[lmdp.boundary_states] = True
     P = lmdp.passive_dynamics
@@ -263,7 +285,9 @@ def _log_sweep(lmdp: LMDP, z_boundary: np.ndarray) -> np.ndarray:
         rhs = m * (R_uk @ np.exp(shifted))
         system = sp.csc_array(sp.eye_array(unknown.size, format="csc") - sp.diags_array(m) @ R_uu)
         lu = spla.splu(
-            system, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+            system,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
             options={"SymmetricMode": True},
         )
         z_rel = np.maximum(lu.solve(rhs), 0.0)
@@ -295,6 +319,8 @@ def power_iteration(
     Iterates ``z_I <- M_I (R_II z_I + R_IB z_B)`` until the largest relative change is below
     ``rtol``; the iterates increase monotonically to the fixed point.
     """
+    if not isinstance(lmdp, LMDP):
+        raise TypeError(f"lmdp must be an LMDP; got {type(lmdp).__name__}")
     z_boundary = _boundary_values(lmdp, boundary_desirability)
     m = lmdp.exponentiated_interior_reward
     A = sp.csr_array(sp.diags_array(m) @ lmdp.interior_interior)
@@ -322,7 +348,7 @@ def power_iteration(
     z[lmdp.boundary_states] = z_boundary
     with np.errstate(divide="ignore"):
         log_z = np.log(z)
-    return LMDPSolution(z, log_z, "power", n_iter, converged)
+    return LMDPSolution(z, log_z, "power", n_iter, converged, lmdp.temperature)
 
 
 def _row_max(values: np.ndarray, indptr: np.ndarray) -> np.ndarray:

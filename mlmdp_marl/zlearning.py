@@ -75,9 +75,10 @@ def multitask_z_update(
         virtual_target: sum_v p~(v|s) Q[v, :], shape (n_tasks,); zeros by default.
     """
     extra = 0.0 if virtual_target is None else np.asarray(virtual_target)
-    target = np.exp(reward / temperature) * (
-        (1.0 - virtual_mass) * importance_weight * np.asarray(basis_row_next) + extra
-    )
+    scale = np.exp(reward / temperature) * importance_weight  # as in z_update, bit for bit
+    target = (1.0 - virtual_mass) * scale * np.asarray(basis_row_next) + np.exp(
+        reward / temperature
+    ) * extra
     return (1.0 - learning_rate) * np.asarray(basis_row) + learning_rate * target
 
 
@@ -177,7 +178,11 @@ def z_learning(
     """
     q = lmdp.boundary_desirability if boundary_desirability is None else boundary_desirability
     q = np.asarray(q, dtype=np.float64)
-    if q.shape[0] != lmdp.n_boundary:
+    if not np.isfinite(constant) or constant <= 0:
+        raise ValueError(f"constant must be finite and > 0; got {constant!r}")
+    if np.any(~np.isfinite(q)) or np.any(q < 0):
+        raise ValueError("boundary_desirability must be finite and non-negative")
+    if q.ndim == 0 or q.shape[0] != lmdp.n_boundary:
         raise ValueError(f"boundary_desirability needs {lmdp.n_boundary} rows; got {q.shape}")
     z = np.full((lmdp.n_states,) + q.shape[1:], float(initial))
     z[lmdp.boundary_states] = q

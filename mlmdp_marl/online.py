@@ -1,0 +1,466 @@
+"""The paper's incremental hierarchy (SEED section 3; spec F.1-F.5), as pure functions on records.
+
+A layer model holds the interior states of one layer, their (estimated) passive dynamics, the
+mass that leaves into the *frontier* (states not yet seen, treated as optimistic exits), the
+exponentiated interior reward and the desirability basis of the layer's virtual copies (E11).
+
+    layer 0      interior = base states seen so far; rows from the environment's local model.
+    layer l + 1  interior = subtask states of layer l; dynamics by (E12-E15) on layer l's model
+                 with access ``P_t = alpha D / max D`` (E19) from that layer's NMF factors D.
+
+Growth (F.2-F.3): every ``k^l`` new states at layer l a subtask is born (new factor column = mean
+of the existing ones, all ones for the first), which is a new interior state of layer l + 1.
+Fine-tuning (F.4): warm-started KL multiplicative updates (E21) of ``Z_copies ~ D W``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = [
+    "FactorPair",
+    "LayerModel",
+    "OnlineConfig",
+    "build_base_layer",
+    "build_higher_layer",
+    "dense_copy_basis",
+    "layer_desirability",
+    "grow_factors",
+    "kl_divergence",
+    "refine_factors",
+    "subtask_basis",
+]
+
+_FLOOR = 1e-300
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """Settings of the online hierarchy and of the foragers that use it (spec F.8, I.4).
+
+    Attributes:
+        state_reward: r_i^0, the base interior reward per step.
+        temperature: lambda at every layer.
+        boundary_mass: eps_b, the passive mass of each virtual copy (E11).
+        access_scale: alpha in ``P_t = alpha D / max D`` (E19, E.2).
+        genesis_factors: k^l for layers 0 .. L-2; the hierarchy has ``len + 1`` layers.
+        hierarchy: "weights" (the higher layer's desirability multiplies the lower copy weights,
+            spec I.4), "mixture" (the paper's Eq. 2 third component, E23) or "none".
+        higher_reward: "constant" (``-higher_cost`` per higher step) or "accumulated" (E16).
+        higher_cost: c_h of the constant higher-layer reward.
+        novelty_sharpness: beta_f of (E22) at layer 0.
+        higher_novelty_sharpness: beta_h of the copy weights at layers >= 1.
+        instruction_sharpness: kappa of the weights form.
+        passive_weight: alpha_p, the passive share of the weights-form behaviour.
+        mixture_weights: (alpha_1, alpha_2, alpha_3) of Eq. 2 for the mixture form.
+        instruction_scale: beta_r of (E17).
+        frontier_optimism: kappa_opt, desirability of unseen states relative to a copy.
+        refresh_interval: least steps between rebuilds of layer 0 when new states wait (T_solve).
+        refresh_growth: a rebuild waits until the seen states exceed the modelled ones by this
+            fraction (at least one state); seen states not yet modelled count as frontier,
+            discounted by the forager's own visits.
+        nmf_interval: steps between factor refinements (T_nmf) after a subtask is born; the
+            interval doubles after every refinement up to ``nmf_interval_max`` (spec I.2.6).
+        nmf_interval_max: the longest interval between refinements.
+        nmf_iterations: KL multiplicative updates per refinement (n_mu).
+        higher_interval: a forager's steps between recomputations of its composed task (T_hl).
+        buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
+        count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
+    """
+
+    state_reward: float = -0.1
+    temperature: float = 1.0
+    boundary_mass: float = 0.05
+    access_scale: float = 0.05
+    genesis_factors: tuple[int, ...] = (25, 5)
+    hierarchy: str = "weights"
+    higher_reward: str = "constant"
+    higher_cost: float = 0.5
+    novelty_sharpness: float = 3.0
+    higher_novelty_sharpness: float = 10.0
+    instruction_sharpness: float = 10.0
+    passive_weight: float = 0.125
+    mixture_weights: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
+    instruction_scale: float = 10.0
+    frontier_optimism: float = 1.0
+    refresh_interval: int = 10
+    refresh_growth: float = 0.0
+    nmf_interval: int = 50
+    nmf_interval_max: int = 1000
+    nmf_iterations: int = 20
+    higher_interval: int = 10
+    buffer_size: int | None = None
+    count_scope: str = "agent"
+
+    def __post_init__(self) -> None:
+        def positive(name: str) -> None:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be finite and > 0; got {value!r}")
+
+        for name in ("temperature", "boundary_mass", "higher_cost", "frontier_optimism"):
+            positive(name)
+        if not 0 < self.access_scale <= 1:
+            raise ValueError(f"access_scale must lie in (0, 1]; got {self.access_scale!r}")
+        if not np.isfinite(self.state_reward) or self.state_reward > 0:
+            raise ValueError(f"state_reward must be finite and <= 0; got {self.state_reward!r}")
+        for name in (
+            "novelty_sharpness",
+            "higher_novelty_sharpness",
+            "instruction_sharpness",
+            "instruction_scale",
+        ):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and >= 0; got {value!r}")
+        if not 0 <= self.passive_weight <= 1:
+            raise ValueError(f"passive_weight must lie in [0, 1]; got {self.passive_weight!r}")
+        weights = np.asarray(self.mixture_weights, dtype=float)
+        if weights.shape != (3,) or np.any(weights < 0) or weights.sum() <= 0:
+            raise ValueError(
+                f"mixture_weights must be 3 non-negative numbers, not all 0; got "
+                f"{self.mixture_weights!r}"
+            )
+        factors = tuple(self.genesis_factors)
+        if any(isinstance(k, bool) or int(k) != k or k < 1 for k in factors):
+            raise ValueError(f"genesis_factors must be integers >= 1; got {factors!r}")
+        object.__setattr__(self, "genesis_factors", tuple(int(k) for k in factors))
+        object.__setattr__(self, "mixture_weights", tuple(float(w) for w in weights))
+        if self.hierarchy not in ("weights", "mixture", "none"):
+            raise ValueError(
+                f"hierarchy must be 'weights', 'mixture' or 'none'; got {self.hierarchy!r}"
+            )
+        if self.higher_reward not in ("constant", "accumulated"):
+            raise ValueError(
+                f"higher_reward must be 'constant' or 'accumulated'; got {self.higher_reward!r}"
+            )
+        if self.count_scope not in ("agent", "shared"):
+            raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")
+        if not np.isfinite(self.refresh_growth) or self.refresh_growth < 0:
+            raise ValueError(f"refresh_growth must be finite and >= 0; got {self.refresh_growth!r}")
+        for name in (
+            "refresh_interval",
+            "nmf_interval",
+            "nmf_iterations",
+            "higher_interval",
+            "nmf_interval_max",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+        if self.buffer_size is not None and (
+            int(self.buffer_size) != self.buffer_size or self.buffer_size < 1
+        ):
+            raise ValueError(
+                f"buffer_size must be None or an integer >= 1; got {self.buffer_size!r}"
+            )
+
+    @property
+    def n_layers(self) -> int:
+        return len(self.genesis_factors) + 1
+
+    def to_dict(self) -> dict:
+        return {name: (list(v) if isinstance(v, tuple) else v) for name, v in self.__dict__.items()}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> OnlineConfig:
+        known = set(cls.__dataclass_fields__)
+        unknown = set(values) - known
+        if unknown:
+            raise ValueError(f"unknown OnlineConfig fields: {sorted(unknown)}")
+        converted = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items()}
+        return cls(**converted)
+
+
+@dataclass(frozen=True)
+class FactorPair:
+    """Non-negative factors ``Z ~ D W`` of one layer: D (n_interior, n_subtasks), W (n_subtasks,
+    n_interior)."""
+
+    subtask_factor: np.ndarray
+    mixing_factor: np.ndarray
+
+    @property
+    def n_subtasks(self) -> int:
+        return int(self.subtask_factor.shape[1])
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class LayerModel:
+    """One layer of the online hierarchy (a first-exit LMDP with virtual copies and a frontier).
+
+    Attributes:
+        layer: 0 for the base.
+        interior_dynamics: row form, shape (n, n): p(j | i) among interior states (CSR at layer 0,
+            dense above). Rows may sum to less than one; the rest is ``frontier_mass``.
+        frontier_mass: shape (n,), passive mass into states not yet seen (optimistic exits).
+        exponentiated_reward: m = exp(r / lambda), shape (n,).
+        copy_basis: Z_copies, shape (n, n); column j = desirability of "reach j's copy". None at
+            the base layer, which keeps only its factorisation (``lu``).
+        frontier_desirability: shape (n,), desirability from the frontier exits alone with
+            frontier desirability ``frontier_optimism``.
+        states: the global id of each interior state (base states at layer 0, subtask ids above).
+    """
+
+    layer: int
+    states: np.ndarray
+    interior_dynamics: object
+    frontier_mass: np.ndarray
+    exponentiated_reward: np.ndarray
+    copy_basis: np.ndarray
+    frontier_desirability: np.ndarray
+    lu: object = field(repr=False, default=None)
+    boundary_mass: float = 0.05
+
+    @property
+    def n_interior(self) -> int:
+        return int(self.states.size)
+
+
+def _layer_from_dynamics(
+    layer: int,
+    states: np.ndarray,
+    dynamics: object,
+    frontier_mass: np.ndarray,
+    reward: np.ndarray,
+    config: OnlineConfig,
+) -> LayerModel:
+    """Solve the copy basis and frontier desirability of one layer (E8, E11)."""
+    n = states.size
+    eps = config.boundary_mass
+    m = np.exp(np.clip(reward / config.temperature, -700.0, 0.0))
+    scaled = m / (1.0 + eps)
+    copy_rhs = np.diag(scaled * eps) if not sp.issparse(dynamics) else None
+    frontier_rhs = scaled * frontier_mass * config.frontier_optimism
+    if sp.issparse(dynamics):
+        system = sp.csc_array(sp.eye_array(n, format="csc") - sp.diags_array(scaled) @ dynamics)
+        lu = spla.splu(
+            system,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+        copy_basis = None  # the base layer keeps only its factorisation (see layer_desirability)
+        frontier = lu.solve(frontier_rhs)
+    else:
+        system = np.eye(n) - scaled[:, None] * np.asarray(dynamics)
+        lu = scipy.linalg.lu_factor(system)
+        copy_basis = scipy.linalg.lu_solve(lu, copy_rhs)
+        frontier = scipy.linalg.lu_solve(lu, frontier_rhs)
+    return LayerModel(
+        layer,
+        _frozen(np.asarray(states, dtype=np.int64)),
+        dynamics,
+        _frozen(np.asarray(frontier_mass, dtype=np.float64)),
+        _frozen(m),
+        None if copy_basis is None else _frozen(np.maximum(copy_basis, 0.0)),
+        _frozen(np.maximum(frontier, 0.0)),
+        lu,
+        config.boundary_mass,
+    )
+
+
+def layer_desirability(model: LayerModel, copy_weights: np.ndarray) -> np.ndarray:
+    """z = Z_copies w + z_frontier (E9 with the copies' weights), shape (n_interior,).
+
+    At the base layer this is one sparse triangular solve with the stored factorisation,
+    ``z = solve(I - M R / (1 + eps), M eps w / (1 + eps)) + z_frontier``; no dense basis is kept.
+    """
+    if model.copy_basis is not None:
+        return model.copy_basis @ copy_weights + model.frontier_desirability
+    eps = model.boundary_mass
+    rhs = model.exponentiated_reward * (eps / (1.0 + eps)) * copy_weights
+    return np.maximum(model.lu.solve(rhs), 0.0) + model.frontier_desirability
+
+
+def dense_copy_basis(model: LayerModel) -> np.ndarray:
+    """Z_copies as a dense (n, n) array (computed from the factorisation at the base layer)."""
+    if model.copy_basis is not None:
+        return model.copy_basis
+    eps = model.boundary_mass
+    rhs = np.diag(model.exponentiated_reward * (eps / (1.0 + eps)))
+    return np.maximum(model.lu.solve(rhs), 0.0)
+
+
+def build_base_layer(
+    passive_dynamics: sp.csr_array, states: np.ndarray, config: OnlineConfig
+) -> LayerModel:
+    """Layer 0 on the seen states (F.1): known local rows, unseen neighbours as the frontier.
+
+    Args:
+        passive_dynamics: the environment's CSR passive dynamics over all its states.
+        states: the seen base states, in the order they were first seen, shape (n,).
+        config: the settings (state_reward, temperature, boundary_mass, frontier_optimism).
+    """
+    states = np.asarray(states, dtype=np.int64)
+    rows = sp.csr_array(passive_dynamics[states])
+    dynamics = sp.csr_array(rows[:, states])
+    frontier = np.clip(1.0 - np.asarray(dynamics.sum(axis=1)).ravel(), 0.0, 1.0)
+    reward = np.full(states.size, config.state_reward)
+    return _layer_from_dynamics(0, states, dynamics, frontier, reward, config)
+
+
+def access_matrix(factors: FactorPair, config: OnlineConfig) -> np.ndarray:
+    """Raw subtask access ``alpha D / max D`` in row form, shape (n_interior, n_subtasks) (E19)."""
+    D = factors.subtask_factor
+    peak = D.max() if D.size else 0.0
+    return config.access_scale * D / peak if peak > 0 else np.zeros_like(D)
+
+
+def _augmented_blocks(model: LayerModel, access: np.ndarray):
+    """Row-normalised [interior | frontier | subtasks] blocks of the augmented chain (E12)."""
+    norm = 1.0 / (1.0 + access.sum(axis=1))
+    dyn = model.interior_dynamics
+    if sp.issparse(dyn):
+        interior = sp.csr_array(sp.diags_array(norm) @ dyn)
+    else:
+        interior = norm[:, None] * np.asarray(dyn)
+    return interior, norm * model.frontier_mass, norm[:, None] * access
+
+
+def _solve_augmented(interior, rhs: np.ndarray) -> np.ndarray:
+    n = rhs.shape[0]
+    if sp.issparse(interior):
+        system = sp.csc_array(sp.eye_array(n, format="csc") - interior)
+        return spla.splu(
+            system,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        ).solve(rhs)
+    return np.linalg.solve(np.eye(n) - interior, rhs)
+
+
+def build_higher_layer(
+    model: LayerModel,
+    factors: FactorPair,
+    config: OnlineConfig,
+    *,
+    subtask_ids: np.ndarray,
+    buffer_states: np.ndarray | None = None,
+) -> LayerModel:
+    """Layer l + 1 from layer l (E12-E16), with the frontier as the real boundary.
+
+    ``X = solve(I - Rtil_II, [Rtil_IT | Rtil_IF])``; row t of the higher layer is the first-exit
+    distribution into subtasks and frontier from the start distribution ``Rtil_IT[:, t]``.
+
+    Args:
+        model: layer l.
+        factors: layer l's NMF factors (their D gives the access, E19).
+        config: settings (access_scale, higher_reward, higher_cost).
+        subtask_ids: global ids of the layer's subtasks, shape (n_subtasks,).
+        buffer_states: local indices of layer-l states in the experience buffer (F.5); the
+            estimate is restricted to them (mass leaving them is lost, then rows renormalised).
+            None uses every state, which is the offline construction exactly.
+    """
+    access = access_matrix(factors, config)
+    interior, frontier, into_subtasks = _augmented_blocks(model, access)
+    keep = None if buffer_states is None else np.unique(np.asarray(buffer_states, dtype=np.int64))
+    if keep is not None:
+        interior = (
+            interior[keep][:, keep] if sp.issparse(interior) else interior[np.ix_(keep, keep)]
+        )
+        frontier = frontier[keep]
+        into_subtasks = into_subtasks[keep]
+        m_keep = model.exponentiated_reward[keep]
+    else:
+        m_keep = model.exponentiated_reward
+    rhs = np.column_stack([into_subtasks, frontier])
+    exits = _solve_augmented(interior, rhs)
+    start = into_subtasks  # start mass of subtask t at state s
+    start_mass = start.sum(axis=0)
+    flows = start.T @ exits  # (n_subtasks, n_subtasks + 1)
+    total = flows.sum(axis=1)
+    ok = (start_mass > 0) & (total > 0)
+    flows[ok] /= total[ok, None]
+    flows[~ok] = 0.0
+    flows[~ok, :-1] = 1.0 / flows.shape[0]  # no estimate yet: uniform (SEED 3.1)
+    if config.higher_reward == "constant":
+        reward = np.full(flows.shape[0], -config.higher_cost)
+    else:
+        log_m = np.log(np.maximum(m_keep, _FLOOR)) * config.temperature
+        visits = _solve_augmented(interior, log_m)  # accumulated reward from each state
+        reward = np.where(start_mass > 0, start.T @ visits / np.maximum(start_mass, _FLOOR), 0.0)
+        reward = np.clip(reward, -50.0, 0.0)
+    return _layer_from_dynamics(
+        model.layer + 1, subtask_ids, flows[:, :-1], flows[:, -1], reward, config
+    )
+
+
+def subtask_basis(model: LayerModel, factors: FactorPair, config: OnlineConfig) -> np.ndarray:
+    """Z_T: desirability of "reach subtask t" at every interior state, shape (n, n_subtasks).
+
+    Solved on the augmented chain (E12) with Q_t = I and frontier desirability 0.
+    """
+    access = access_matrix(factors, config)
+    interior, _, into_subtasks = _augmented_blocks(model, access)
+    m = model.exponentiated_reward
+    if sp.issparse(interior):
+        weighted = sp.csr_array(sp.diags_array(m) @ interior)
+    else:
+        weighted = m[:, None] * interior
+    return np.maximum(_solve_augmented(weighted, m[:, None] * into_subtasks), 0.0)
+
+
+def grow_factors(factors: FactorPair | None, n_states: int, n_subtasks: int) -> FactorPair:
+    """Extend factors to ``n_states`` rows and ``n_subtasks`` columns (SEED 3.1; F.3).
+
+    New state rows of D are the per-column mean (new columns of W the per-row mean); a new
+    subtask column of D is the mean of D's columns and a new row of W the mean of W's rows; the
+    very first factors are all ones ("small uniform default values").
+    """
+    if factors is None or factors.n_subtasks == 0:
+        if n_subtasks == 0:
+            return FactorPair(np.zeros((n_states, 0)), np.zeros((0, n_states)))
+        return FactorPair(np.ones((n_states, n_subtasks)), np.ones((n_subtasks, n_states)))
+    D, W = factors.subtask_factor, factors.mixing_factor
+    old_states, old_subtasks = D.shape
+    if n_states < old_states or n_subtasks < old_subtasks:
+        raise ValueError("factors only grow")
+    D = np.vstack([D, np.tile(D.mean(axis=0), (n_states - old_states, 1))])
+    W = np.hstack([W, np.tile(W.mean(axis=1, keepdims=True), (1, n_states - old_states))])
+    if n_subtasks > old_subtasks:
+        extra = n_subtasks - old_subtasks
+        D = np.hstack([D, np.tile(D.mean(axis=1, keepdims=True), (1, extra))])
+        W = np.vstack([W, np.tile(W.mean(axis=0), (extra, 1))])
+    return FactorPair(D, W)
+
+
+def kl_divergence(target: np.ndarray, D: np.ndarray, W: np.ndarray) -> float:
+    """Generalised KL divergence D_KL(Z || D W) (E20)."""
+    approx = np.maximum(D @ W, _FLOOR)
+    Z = np.maximum(target, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(Z > 0, Z * np.log(Z / approx), 0.0)
+    return float(np.sum(terms - Z + approx))
+
+
+def refine_factors(target: np.ndarray, factors: FactorPair, n_iterations: int) -> FactorPair:
+    """Warm-started Lee-Seung KL multiplicative updates (E21), ``target ~ D W``.
+
+    Args:
+        target: Z of shape (n, m), non-negative.
+        factors: starting D (n, k) and W (k, m).
+        n_iterations: number of updates of W then D.
+    """
+    D = np.array(factors.subtask_factor, dtype=np.float64)
+    W = np.array(factors.mixing_factor, dtype=np.float64)
+    if D.shape[1] == 0:
+        return FactorPair(D, W)
+    Z = np.maximum(target, 0.0)
+    for _ in range(n_iterations):
+        ratio = Z / np.maximum(D @ W, _FLOOR)
+        W *= (D.T @ ratio) / np.maximum(D.sum(axis=0)[:, None], _FLOOR)
+        ratio = Z / np.maximum(D @ W, _FLOOR)
+        D *= (ratio @ W.T) / np.maximum(W.sum(axis=1)[None, :], _FLOOR)
+    return FactorPair(D, W)

@@ -1,0 +1,596 @@
+"""SharedTaskLibrary: the one online hierarchy that many foragers read and grow.
+
+Data flow of one step (ARCHITECTURE section 2)::
+
+    view = library.view()                        # read-only snapshot for this step
+    actions = {a: agents[a].act(obs[a], view)}
+    ... env.step ...
+    for a in sorted(agents): library.record(a, agents[a].observe(...))
+    library.commit()                             # growth, refreshes; version += 1 on change
+
+Records are applied in sorted forager order, so results never depend on dict order. "Independent
+libraries" is the same class with one library per forager.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from mlmdp_marl.experience import Experience
+from mlmdp_marl.online import (
+    FactorPair,
+    LayerModel,
+    OnlineConfig,
+    access_matrix,
+    build_base_layer,
+    build_higher_layer,
+    dense_copy_basis,
+    grow_factors,
+    refine_factors,
+    subtask_basis,
+)
+from mlmdp_marl.policies import column_normalised, row_normalised
+
+__all__ = ["Experience", "LibraryView", "SharedTaskLibrary", "SCHEMA_VERSION"]
+
+SCHEMA_VERSION = 1
+_MAGIC = b"MLMDPLIB"
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class LibraryView:
+    """A read-only snapshot of the library, consistent for one step (the agent-facing interface).
+
+    Attributes:
+        version: increases whenever the model changes.
+        config: the OnlineConfig the library grows with.
+        layers: the layer models, base first.
+        factors: NMF factors of each layer that has subtasks (layer l's D has one row per layer-l
+            interior state and one column per layer-l subtask).
+        membership: row-normalised D per layer (soft subtask membership of each state).
+        occupancy: column-normalised D per layer (soft occupancy of each subtask).
+        access: raw access ``alpha D / max D`` per layer (E19), row form.
+        subtask_basis: Z_T of layer 0 (n_0, n_subtasks), for the mixture form; None otherwise.
+        local_index: global base state -> row of layer 0, -1 where not modelled.
+        neighbours, neighbour_probs, neighbour_actions: per base state, the passive support, its
+            probabilities and an action reaching each next state.
+        shared_counts: visits summed over foragers (read-only), for count scope "shared".
+    """
+
+    version: int
+    config: OnlineConfig
+    layers: tuple[LayerModel, ...]
+    factors: tuple[FactorPair, ...]
+    membership: tuple[np.ndarray, ...]
+    occupancy: tuple[np.ndarray, ...]
+    access: tuple[np.ndarray, ...]
+    subtask_basis: np.ndarray | None
+    local_index: np.ndarray
+    neighbours: tuple[np.ndarray, ...]
+    neighbour_probs: tuple[np.ndarray, ...]
+    neighbour_actions: tuple[np.ndarray, ...]
+    shared_counts: np.ndarray
+    n_states: int = field(default=0)
+
+    @property
+    def n_layers(self) -> int:
+        return len(self.layers)
+
+    def n_subtasks(self, layer: int) -> int:
+        return self.factors[layer].n_subtasks if layer < len(self.factors) else 0
+
+
+class SharedTaskLibrary:
+    """The online hierarchy shared by foragers: seen states, subtasks, factors and layers.
+
+    Args:
+        passive_dynamics: CSR array (n_states, n_states) of the environment (rows = from-state).
+            Only rows of states some forager has seen enter the model (the map is learned online).
+        move_table: int array (n_states, n_actions), the next state of each action.
+        config: OnlineConfig.
+        agents: the forager ids allowed to record (more may join later via :meth:`join`).
+
+    Raises:
+        TypeError, ValueError: on malformed dynamics, tables or agent ids.
+    """
+
+    def __init__(
+        self,
+        passive_dynamics: object,
+        move_table: object,
+        config: OnlineConfig | None = None,
+        *,
+        agents: list[str] | tuple[str, ...] = (),
+    ) -> None:
+        if not isinstance(passive_dynamics, (sp.sparray, sp.spmatrix)):
+            raise TypeError(
+                f"passive_dynamics must be a scipy sparse matrix; got "
+                f"{type(passive_dynamics).__name__}"
+            )
+        P = sp.csr_array(passive_dynamics, dtype=np.float64)
+        n = P.shape[0]
+        if P.shape != (n, n):
+            raise ValueError(f"passive_dynamics must be square; got {P.shape}")
+        sums = np.asarray(P.sum(axis=1)).ravel()
+        if np.any(np.abs(sums - 1) > 1e-9) or np.any(P.data < 0):
+            raise ValueError("passive_dynamics rows must be distributions (non-negative, sum 1)")
+        moves = np.asarray(move_table)
+        if moves.ndim != 2 or moves.shape[0] != n or not np.issubdtype(moves.dtype, np.integer):
+            raise ValueError(
+                f"move_table must be an integer array of shape ({n}, n_actions); got "
+                f"{moves.dtype} {moves.shape}"
+            )
+        if moves.min() < 0 or moves.max() >= n:
+            raise ValueError(f"move_table entries must lie in [0, {n})")
+        config = OnlineConfig() if config is None else config
+        if not isinstance(config, OnlineConfig):
+            raise TypeError(f"config must be an OnlineConfig; got {type(config).__name__}")
+        self._passive = P
+        self._moves = moves.astype(np.int64)
+        self.config = config
+        self.n_states = n
+        neighbours, probs, actions = [], [], []
+        for s in range(n):
+            a, b = P.indptr[s], P.indptr[s + 1]
+            targets = P.indices[a:b]
+            neighbours.append(_frozen(targets.astype(np.int64)))
+            probs.append(_frozen(P.data[a:b].copy()))
+            act = np.array(
+                [
+                    int(np.flatnonzero(moves[s] == t)[0]) if np.any(moves[s] == t) else -1
+                    for t in targets
+                ]
+            )
+            if np.any(act < 0):
+                raise ValueError(f"state {s}: a passive next state is reached by no action")
+            actions.append(_frozen(act))
+        self._neighbours = tuple(neighbours)
+        self._neighbour_probs = tuple(probs)
+        self._neighbour_actions = tuple(actions)
+        self._agents: list[str] = []
+        for agent in agents:
+            self.join(agent)
+        self._reset_state()
+
+    # ----------------------------------------------------------------- construction
+    @classmethod
+    def from_env(cls, env: object, config: OnlineConfig | None = None) -> SharedTaskLibrary:
+        """A library for a PettingZoo environment of :mod:`envs` (its layout and agents)."""
+        base = getattr(env, "unwrapped", env)
+        layout = base.layout
+        return cls(
+            base.passive_dynamics(), layout.move_table, config, agents=list(base.possible_agents)
+        )
+
+    def _reset_state(self) -> None:
+        n_layers = self.config.n_layers
+        self._seen: list[int] = []
+        self._is_seen = np.zeros(self.n_states, dtype=bool)
+        self._n_modelled = 0
+        self._shared_counts = np.zeros(self.n_states)
+        self._subtask_counts = [0] * (n_layers - 1)  # subtasks born at each layer
+        self._genesis_counter = [0] * (n_layers - 1)
+        self._creators: list[list[str]] = [[] for _ in range(n_layers - 1)]
+        self._users: list[set[str]] = []  # per layer-0 subtask
+        self._factors: list[FactorPair | None] = [None] * (n_layers - 1)
+        self._buffer: deque[int] | None = (
+            deque(maxlen=self.config.buffer_size) if self.config.buffer_size else None
+        )
+        self._pending: dict[str, list[Experience]] = {}
+        self._step = 0
+        self._last_rebuild = -(10**9)
+        self._last_nmf = 0
+        self._nmf_wait = self.config.nmf_interval
+        self._last_higher = 0
+        self.version = 0
+        self._view: LibraryView | None = None
+        self._layers: tuple[LayerModel, ...] = ()
+        self._subtask_basis = None
+
+    def join(self, agent: str) -> None:
+        """Let a new forager record into this library (at any time)."""
+        if not isinstance(agent, str) or not agent:
+            raise TypeError(f"agent must be a non-empty string; got {agent!r}")
+        if agent not in self._agents:
+            self._agents.append(agent)
+            self._agents.sort()
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        return tuple(self._agents)
+
+    # ----------------------------------------------------------------- reads
+    def view(self) -> LibraryView:
+        """The current read-only snapshot (rebuilt only when the model changes)."""
+        if self._view is None or self._view.version != self.version:
+            self._view = self._make_view()
+        return self._view
+
+    def _make_view(self) -> LibraryView:
+        local = np.full(self.n_states, -1, dtype=np.int64)
+        if self._layers:
+            local[self._layers[0].states] = np.arange(self._layers[0].n_interior)
+        factors = tuple(f for f in self._factors[: max(0, len(self._layers))] if f is not None)
+        factors = factors[: len(self._layers)]
+        membership = tuple(_frozen(row_normalised(f.subtask_factor)) for f in factors)
+        occupancy = tuple(_frozen(column_normalised(f.subtask_factor)) for f in factors)
+        access = tuple(_frozen(access_matrix(f, self.config)) for f in factors)
+        counts = self._shared_counts.view()
+        counts.flags.writeable = False
+        return LibraryView(
+            self.version,
+            self.config,
+            self._layers,
+            factors,
+            membership,
+            occupancy,
+            access,
+            self._subtask_basis,
+            _frozen(local),
+            self._neighbours,
+            self._neighbour_probs,
+            self._neighbour_actions,
+            counts,
+            self.n_states,
+        )
+
+    @property
+    def n_seen(self) -> int:
+        return len(self._seen)
+
+    @property
+    def seen_states(self) -> np.ndarray:
+        return _frozen(np.array(self._seen, dtype=np.int64))
+
+    def n_subtasks(self, layer: int = 0) -> int:
+        """Subtasks born at ``layer`` so far."""
+        return self._subtask_counts[layer] if layer < len(self._subtask_counts) else 0
+
+    def subtask_creators(self, layer: int = 0) -> tuple[str, ...]:
+        """The forager whose experience triggered each subtask's genesis, in birth order."""
+        return tuple(self._creators[layer])
+
+    def subtask_users(self) -> tuple[frozenset[str], ...]:
+        """For each layer-0 subtask, the foragers that have been inside its region."""
+        return tuple(frozenset(u) for u in self._users)
+
+    # ----------------------------------------------------------------- writes
+    def record(self, agent: str, experience: Experience | None) -> None:
+        """Queue one forager's experience for the next :meth:`commit` (changes nothing yet)."""
+        if agent not in self._agents:
+            raise ValueError(f"unknown forager {agent!r}; known: {list(self._agents)}")
+        if experience is None:
+            return
+        if not isinstance(experience, Experience):
+            raise TypeError(f"experience must be an Experience; got {type(experience).__name__}")
+        for name in ("state", "state_next"):
+            value = getattr(experience, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, np.integer))
+                or not (0 <= int(value) < self.n_states)
+            ):
+                raise ValueError(
+                    f"experience.{name} must be a state index in [0, {self.n_states}); got "
+                    f"{value!r} from {agent!r}"
+                )
+        if not np.isfinite(experience.reward):
+            raise ValueError(f"experience.reward must be finite; got {experience.reward!r}")
+        self._pending.setdefault(agent, []).append(experience)
+
+    def commit(self) -> int:
+        """Apply queued records in sorted forager order, grow and refresh; return the version."""
+        pending, self._pending = self._pending, {}
+        changed = False
+        for agent in sorted(pending):
+            for experience in pending[agent]:
+                changed |= self._apply(agent, experience)
+        self._step += 1
+        cfg = self.config
+        waiting = len(self._seen) - self._n_modelled
+        if (
+            waiting > 0
+            and waiting >= cfg.refresh_growth * self._n_modelled
+            and (self._step - self._last_rebuild >= cfg.refresh_interval)
+        ):
+            self._rebuild()
+            changed = True
+        elif self._layers and self._step - self._last_nmf >= self._nmf_wait:
+            self._refine()
+            changed = True
+        elif (
+            self._buffer is not None
+            and self._layers
+            and (self._step - self._last_higher >= cfg.higher_interval)
+        ):
+            self._build_higher(list(self._layers[:1]))
+            changed = True
+        if changed:
+            self.version += 1
+        return self.version
+
+    def _apply(self, agent: str, experience: Experience) -> bool:
+        changed = False
+        for state in (experience.state, experience.state_next):
+            state = int(state)
+            if not self._is_seen[state]:
+                self._is_seen[state] = True
+                self._seen.append(state)
+                self._count_new(0, agent)
+                changed = True
+        target = int(experience.state_next)
+        self._shared_counts[target] += 1.0
+        if self._buffer is not None:
+            self._buffer.append(target)
+        view = self._view
+        if view is not None and view.membership and view.local_index[target] >= 0:
+            row = view.membership[0][view.local_index[target]]
+            if row.size and row.max() > 0:
+                self._users[int(np.argmax(row))].add(agent)
+        return changed
+
+    def _count_new(self, layer: int, agent: str) -> None:
+        """A state was added to ``layer``: subtask genesis every k^l new states (F.2)."""
+        if layer >= len(self._genesis_counter):
+            return
+        self._genesis_counter[layer] += 1
+        if self._genesis_counter[layer] >= self.config.genesis_factors[layer]:
+            self._genesis_counter[layer] = 0
+            self._subtask_counts[layer] += 1
+            self._creators[layer].append(agent)
+            self._nmf_wait = self.config.nmf_interval
+            if layer == 0:
+                self._users.append({agent})
+            self._count_new(layer + 1, agent)
+
+    def _rebuild(self) -> None:
+        self._n_modelled = len(self._seen)
+        base = build_base_layer(self._passive, np.array(self._seen, dtype=np.int64), self.config)
+        self._last_rebuild = self._step
+        self._build_higher([base])
+
+    def _refine(self) -> None:
+        layers = list(self._layers)
+        for layer, model in enumerate(layers[:-1] if len(layers) > 1 else layers):
+            factors = self._factors[layer] if layer < len(self._factors) else None
+            if factors is not None and factors.n_subtasks:
+                self._factors[layer] = refine_factors(
+                    dense_copy_basis(model), factors, self.config.nmf_iterations
+                )
+        self._last_nmf = self._step
+        self._nmf_wait = min(2 * self._nmf_wait, self.config.nmf_interval_max)
+        self._build_higher(layers[:1])
+
+    def _build_higher(self, layers: list[LayerModel]) -> None:
+        """Grow factors to the current sizes and (re)build every layer above the given ones."""
+        cfg = self.config
+        for layer in range(cfg.n_layers - 1):
+            if layer >= len(layers):
+                break
+            model = layers[layer]
+            n_sub = self._subtask_counts[layer]
+            factors = grow_factors(self._factors[layer], model.n_interior, n_sub)
+            if factors.subtask_factor.shape[0] > model.n_interior:  # never shrinks
+                raise RuntimeError("factor rows exceed the layer's states")
+            self._factors[layer] = factors
+            if n_sub < 1:
+                break
+            buffer_states = None
+            if layer == 0 and self._buffer is not None:
+                local = np.full(self.n_states, -1, dtype=np.int64)
+                local[model.states] = np.arange(model.n_interior)
+                idx = local[np.fromiter(self._buffer, dtype=np.int64)]
+                buffer_states = idx[idx >= 0]
+            layers.append(
+                build_higher_layer(
+                    model,
+                    factors,
+                    cfg,
+                    subtask_ids=np.arange(n_sub),
+                    buffer_states=buffer_states,
+                )
+            )
+        self._layers = tuple(layers)
+        self._last_higher = self._step
+        if cfg.hierarchy == "mixture" and self._factors[0] is not None and self._layers:
+            if self._factors[0].n_subtasks:
+                self._subtask_basis = _frozen(subtask_basis(self._layers[0], self._factors[0], cfg))
+
+    # ----------------------------------------------------------------- persistence
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        arrays = {
+            "seen": np.array(self._seen, dtype=np.int64),
+            "shared_counts": self._shared_counts,
+            "buffer": np.fromiter(self._buffer or (), dtype=np.int64),
+        }
+        for layer, factors in enumerate(self._factors):
+            if factors is not None:
+                arrays[f"D{layer}"] = factors.subtask_factor
+                arrays[f"W{layer}"] = factors.mixing_factor
+        return arrays
+
+    def _header(self) -> dict:
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "config": self.config.to_dict(),
+            "n_states": self.n_states,
+            "passive_sha256": _sha256_csr(self._passive),
+            "agents": list(self._agents),
+            "n_modelled": self._n_modelled,
+            "subtask_counts": list(self._subtask_counts),
+            "genesis_counter": list(self._genesis_counter),
+            "creators": self._creators,
+            "users": [sorted(u) for u in self._users],
+            "step": self._step,
+            "last_rebuild": self._last_rebuild,
+            "last_nmf": self._last_nmf,
+            "nmf_wait": self._nmf_wait,
+            "last_higher": self._last_higher,
+            "version": self.version,
+            "factor_layers": [i for i, f in enumerate(self._factors) if f is not None],
+            "model_layers": len(self._layers),
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the library atomically (temporary file in the same folder, fsync, rename).
+
+        The file holds a magic tag, a JSON header (schema version, config, counters, SHA-256 of
+        the array payload) and an ``.npz`` payload. Pending records must be committed first.
+        """
+        if self._pending:
+            raise ValueError("commit() the pending records before save()")
+        buffer = io.BytesIO()
+        np.savez(buffer, **self._state_arrays())
+        payload = buffer.getvalue()
+        header = self._header()
+        header["payload_sha256"] = hashlib.sha256(payload).hexdigest()
+        header_bytes = json.dumps(header, sort_keys=True).encode()
+        blob = _MAGIC + len(header_bytes).to_bytes(8, "little") + header_bytes + payload
+        path = os.fspath(path)
+        folder = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(prefix=".library-", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(blob)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        dir_fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        passive_dynamics: object,
+        move_table: object,
+        config: OnlineConfig | None = None,
+    ) -> SharedTaskLibrary:
+        """Read a library written by :meth:`save` for the same environment.
+
+        Raises:
+            ValueError: a truncated, corrupted or foreign file, another schema version, another
+                environment's dynamics, or a ``config`` that differs from the saved one. Nothing
+                half-built is ever returned.
+        """
+        with open(path, "rb") as handle:
+            blob = handle.read()
+        if len(blob) < len(_MAGIC) + 8 or not blob.startswith(_MAGIC):
+            raise ValueError(f"{os.fspath(path)!r} is not a mlmdp-marl library file")
+        size = int.from_bytes(blob[len(_MAGIC) : len(_MAGIC) + 8], "little")
+        start = len(_MAGIC) + 8
+        if start + size > len(blob):
+            raise ValueError(f"{os.fspath(path)!r} is truncated (header incomplete)")
+        try:
+            header = json.loads(blob[start : start + size])
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise ValueError(f"{os.fspath(path)!r} has a corrupted header") from error
+        if header.get("schema_version") != SCHEMA_VERSION:
+            raise ValueError(
+                f"library schema version {header.get('schema_version')!r} is not supported "
+                f"(expected {SCHEMA_VERSION})"
+            )
+        payload = blob[start + size :]
+        if hashlib.sha256(payload).hexdigest() != header.get("payload_sha256"):
+            raise ValueError(f"{os.fspath(path)!r} is truncated or corrupted (checksum mismatch)")
+        saved_config = OnlineConfig.from_dict(header["config"])
+        if config is not None and config != saved_config:
+            raise ValueError(
+                f"config does not match the saved library: saved {saved_config}, given {config}"
+            )
+        library = cls(passive_dynamics, move_table, saved_config, agents=header["agents"])
+        if _sha256_csr(library._passive) != header["passive_sha256"]:
+            raise ValueError("the saved library was grown on another environment's dynamics")
+        arrays = np.load(io.BytesIO(payload), allow_pickle=False)
+        library._restore(header, arrays)
+        return library
+
+    def _restore(self, header: dict, arrays) -> None:
+        seen = arrays["seen"]
+        self._seen = [int(s) for s in seen]
+        self._is_seen[seen] = True
+        self._shared_counts = np.array(arrays["shared_counts"], dtype=np.float64)
+        if self._buffer is not None:
+            self._buffer.extend(int(s) for s in arrays["buffer"])
+        self._subtask_counts = list(header["subtask_counts"])
+        self._genesis_counter = list(header["genesis_counter"])
+        self._creators = [list(c) for c in header["creators"]]
+        self._users = [set(u) for u in header["users"]]
+        for layer in header["factor_layers"]:
+            self._factors[layer] = FactorPair(
+                np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])
+            )
+        self._step = header["step"]
+        self._last_rebuild = header["last_rebuild"]
+        self._last_nmf = header["last_nmf"]
+        self._nmf_wait = header["nmf_wait"]
+        self._n_modelled = header["n_modelled"]
+        if self._n_modelled:
+            base = build_base_layer(
+                self._passive,
+                np.array(self._seen[: self._n_modelled], dtype=np.int64),
+                self.config,
+            )
+            saved_counts = list(self._subtask_counts)
+            # Rebuild exactly as the last build saw it: factors are already at their sizes.
+            self._build_higher_restore(base, header["model_layers"])
+            self._subtask_counts = saved_counts
+        self._last_higher = header["last_higher"]
+        self.version = header["version"]
+
+    def _build_higher_restore(self, base: LayerModel, n_layers: int) -> None:
+        layers = [base]
+        cfg = self.config
+        for layer in range(n_layers - 1):
+            factors = self._factors[layer]
+            buffer_states = None
+            if layer == 0 and self._buffer is not None:
+                local = np.full(self.n_states, -1, dtype=np.int64)
+                local[base.states] = np.arange(base.n_interior)
+                idx = local[np.fromiter(self._buffer, dtype=np.int64)]
+                buffer_states = idx[idx >= 0]
+            layers.append(
+                build_higher_layer(
+                    layers[layer],
+                    factors,
+                    cfg,
+                    subtask_ids=np.arange(factors.n_subtasks),
+                    buffer_states=buffer_states,
+                )
+            )
+        self._layers = tuple(layers)
+        if cfg.hierarchy == "mixture" and self._factors[0] is not None:
+            if self._factors[0].n_subtasks:
+                self._subtask_basis = _frozen(subtask_basis(base, self._factors[0], cfg))
+
+    def __repr__(self) -> str:
+        layers = [(m.n_interior, self.n_subtasks(i)) for i, m in enumerate(self._layers)]
+        return f"SharedTaskLibrary(version={self.version}, seen={self.n_seen}, layers={layers})"
+
+
+def _sha256_csr(matrix: sp.csr_array) -> str:
+    digest = hashlib.sha256()
+    for part in (matrix.indptr, matrix.indices, matrix.data):
+        digest.update(np.ascontiguousarray(part).tobytes())
+    return digest.hexdigest()
