@@ -72,3 +72,62 @@ __all__ += [
     "z_learning",
     "z_update",
 ]
+
+from mlmdp_marl.execution import (  # noqa: E402
+    DEFAULT_INSTRUCTION_SCALE,
+    RolloutResult,
+    activate,
+    hierarchical_rollout,
+    instruction,
+)
+from mlmdp_marl.hierarchy import (  # noqa: E402
+    HIGHER_REWARD_CLIP,
+    FirstExitFlows,
+    Hierarchy,
+    HierarchyLayer,
+    augment_layer,
+    build_hierarchy,
+    first_exit_flows,
+    higher_layer_lmdp,
+    membership_access,
+)
+from mlmdp_marl.nmf import (  # noqa: E402
+    NMFOptions,
+    SubtaskFactors,
+    closed_full_basis_block,
+    discover_subtasks,
+    full_basis_block,
+    initial_factors,
+    kl_divergence,
+    multiplicative_update_nmf,
+    subtask_access,
+)
+from mlmdp_marl.subtask_plots import plot_subtasks, subtask_images  # noqa: E402
+
+__all__ += [
+    "DEFAULT_INSTRUCTION_SCALE",
+    "HIGHER_REWARD_CLIP",
+    "FirstExitFlows",
+    "Hierarchy",
+    "HierarchyLayer",
+    "NMFOptions",
+    "RolloutResult",
+    "SubtaskFactors",
+    "activate",
+    "augment_layer",
+    "build_hierarchy",
+    "closed_full_basis_block",
+    "discover_subtasks",
+    "first_exit_flows",
+    "full_basis_block",
+    "hierarchical_rollout",
+    "higher_layer_lmdp",
+    "initial_factors",
+    "instruction",
+    "kl_divergence",
+    "membership_access",
+    "multiplicative_update_nmf",
+    "plot_subtasks",
+    "subtask_access",
+    "subtask_images",
+]

@@ -1,0 +1,240 @@
+"""Playing foragers through the PettingZoo environments, with shared or independent libraries.
+
+This is the composition layer: it is the one place (with the experiment modules) where
+``mlmdp_marl`` meets ``envs`` and ``shared_library``. Everything here is deterministic given the
+seeds: foragers act and are recorded in sorted order, libraries commit in sorted order.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mlmdp_marl.agents import HierarchicalForager, QLearningForager, RandomWalker, SweeperForager
+from mlmdp_marl.online import OnlineConfig
+
+__all__ = [
+    "AGENT_KINDS",
+    "EpisodeResult",
+    "make_env",
+    "make_foragers",
+    "play_foragers",
+]
+
+AGENT_KINDS = (
+    "online",  # HierarchicalForager, condition "online"
+    "explore",
+    "hier",
+    "passive",
+    "q_boltzmann",
+    "q_count",
+    "random",
+    "sweeper",
+)
+
+# Baseline settings tuned on seeds 100-102 (spec G.2 grids; docs/RESULTS.md).
+Q_SETTINGS = {
+    "q_boltzmann": {"exploration": "boltzmann", "temperature": 0.1},
+    "q_count": {"exploration": "count", "temperature": 0.05, "count_bonus": 0.1},
+}
+
+
+def make_env(
+    *,
+    n_agents: int,
+    max_cycles: int,
+    n_rooms: int = 20,
+    room_size: int = 5,
+    layout: str | None = None,
+    goal_mode: str = "independent",
+):
+    """A foraging env: the corridor of rooms, or ``grid_foraging_v0`` on a map (string or path)."""
+    from envs import grid_foraging_v0, rooms_foraging_v0
+
+    if layout:
+        text = layout
+        if os.path.exists(layout):
+            with open(layout, encoding="utf-8") as handle:
+                text = handle.read()
+        return grid_foraging_v0.parallel_env(
+            layout=text, n_agents=n_agents, max_cycles=max_cycles, goal_mode=goal_mode
+        )
+    return rooms_foraging_v0.parallel_env(
+        n_rooms=n_rooms,
+        room_size=room_size,
+        n_agents=n_agents,
+        max_cycles=max_cycles,
+        goal_mode=goal_mode,
+    )
+
+
+def make_foragers(
+    kind: str,
+    env: Any,
+    seed: int,
+    *,
+    config: OnlineConfig | None = None,
+    library: str = "shared",
+    agent_params: Mapping[str, Any] | None = None,
+):
+    """Foragers of one kind for every agent of ``env``, and their libraries.
+
+    Args:
+        kind: one of :data:`AGENT_KINDS`.
+        env: a parallel env from :func:`make_env`.
+        seed: root seed; each forager's generator comes from ``SeedSequence(seed).spawn``.
+        config: the OnlineConfig of the LMDP foragers' libraries.
+        library: "shared" (one library for all foragers) or "independent" (one each).
+        agent_params: extra keyword arguments for the baseline constructors.
+
+    Returns:
+        (foragers, libraries): dicts keyed by agent; libraries map to None for baselines.
+    """
+    from shared_library import SharedTaskLibrary
+
+    if kind not in AGENT_KINDS:
+        raise ValueError(f"kind must be one of {AGENT_KINDS}; got {kind!r}")
+    if library not in ("shared", "independent"):
+        raise ValueError(f"library must be 'shared' or 'independent'; got {library!r}")
+    base = env.unwrapped
+    agents = sorted(base.possible_agents)
+    n_states = base.layout.n_states
+    children = np.random.SeedSequence(int(seed)).spawn(len(agents))
+    rngs = {a: np.random.default_rng(child) for a, child in zip(agents, children, strict=True)}
+    params = dict(agent_params or {})
+    foragers: dict[str, Any] = {}
+    libraries: dict[str, Any] = {a: None for a in agents}
+    if kind in ("online", "explore", "hier", "passive"):
+        config = config or OnlineConfig()
+        shared = SharedTaskLibrary.from_env(env, config) if library == "shared" else None
+        for a in agents:
+            foragers[a] = HierarchicalForager(a, n_states, condition=kind, rng=rngs[a])
+            if shared is not None:
+                libraries[a] = shared
+            else:
+                own = SharedTaskLibrary(base.passive_dynamics(), base.layout.move_table, config)
+                own.join(a)
+                libraries[a] = own
+    elif kind in Q_SETTINGS:
+        settings = {**Q_SETTINGS[kind], **params}
+        for a in agents:
+            foragers[a] = QLearningForager(a, n_states, rng=rngs[a], **settings)
+    elif kind == "random":
+        for a in agents:
+            foragers[a] = RandomWalker(a, n_states, rng=rngs[a])
+    else:
+        fraction = getattr(base, "reward_fraction", 0.5)
+        for a in agents:
+            foragers[a] = SweeperForager(a, base.layout, reward_fraction=fraction, rng=rngs[a])
+    return foragers, libraries
+
+
+@dataclass
+class EpisodeResult:
+    """Per-forager measurements of one run.
+
+    Attributes:
+        goals_at: agent -> goals at each checkpoint (same order as ``checkpoints``).
+        first_goal: agent -> step of the first goal (None if none).
+        distinct_states: agent -> states the forager entered.
+        coverage_step: library id -> first step at which the library had seen every state.
+        subtasks_created, subtasks_borrowed: agent -> layer-0 subtasks born from its experience,
+            and subtasks born from others' experience whose region it entered.
+        checkpoints: the checkpoint steps.
+        joined_at: agent -> step at which it joined (0 for everyone but newcomers).
+    """
+
+    goals_at: dict[str, list[int]]
+    first_goal: dict[str, int | None]
+    distinct_states: dict[str, int]
+    coverage_step: dict[int, int | None]
+    subtasks_created: dict[str, int]
+    subtasks_borrowed: dict[str, int]
+    checkpoints: list[int]
+    joined_at: dict[str, int]
+    library_of: dict[str, int]
+
+
+def play_foragers(
+    env: Any,
+    foragers: Mapping[str, Any],
+    libraries: Mapping[str, Any],
+    *,
+    seed: int,
+    steps: int,
+    checkpoints: Sequence[int],
+    join_at: Mapping[str, int] | None = None,
+) -> EpisodeResult:
+    """Run ``steps`` steps of ``env`` with ``foragers`` (reset with ``seed``).
+
+    A forager listed in ``join_at`` stays put (action 0) and records nothing until that step;
+    its goals and first-goal step count from then on (the newcomer experiment).
+    """
+    agents = sorted(foragers)
+    join_at = {a: int((join_at or {}).get(a, 0)) for a in agents}
+    unique_libraries = []
+    for a in agents:
+        lib = libraries.get(a)
+        if lib is not None and all(lib is not other for other in unique_libraries):
+            unique_libraries.append(lib)
+    library_id = {a: next((i for i, lib in enumerate(unique_libraries) if lib is libraries[a]),
+                          -1) for a in agents}
+    checkpoints = sorted(int(c) for c in checkpoints if 0 < int(c) <= steps)
+    observations, _ = env.reset(seed=int(seed))
+    n_states = env.unwrapped.layout.n_states
+    goals = dict.fromkeys(agents, 0)
+    goals_at = {a: [] for a in agents}
+    first_goal: dict[str, int | None] = dict.fromkeys(agents)
+    visited = {a: np.zeros(n_states, dtype=bool) for a in agents}
+    coverage: dict[int, int | None] = dict.fromkeys(range(len(unique_libraries)))
+    next_checkpoint = 0
+    for step in range(1, steps + 1):
+        if not env.agents:
+            break
+        views = {a: (libraries[a].view() if libraries.get(a) is not None else None)
+                 for a in agents}
+        actions = {}
+        for a in agents:
+            actions[a] = 0 if step <= join_at[a] else foragers[a].act(observations[a], views[a])
+        observations_next, rewards, _, _, _ = env.step(actions)
+        for a in agents:
+            if step <= join_at[a]:
+                continue
+            experience = foragers[a].observe(
+                observations[a], actions[a], rewards[a], observations_next[a], views[a]
+            )
+            state_next = int(observations_next[a])
+            visited[a][state_next] = True
+            if rewards[a] > 0:
+                goals[a] += 1
+                if first_goal[a] is None:
+                    first_goal[a] = step - join_at[a]
+            if libraries.get(a) is not None:
+                libraries[a].record(a, experience)
+        for index, lib in enumerate(unique_libraries):
+            lib.commit()
+            if coverage[index] is None and lib.n_seen == n_states:
+                coverage[index] = step
+        observations = observations_next
+        while next_checkpoint < len(checkpoints) and checkpoints[next_checkpoint] == step:
+            for a in agents:
+                goals_at[a].append(goals[a])
+            next_checkpoint += 1
+    created, borrowed = {}, {}
+    for a in agents:
+        lib = libraries.get(a)
+        if lib is None:
+            created[a] = borrowed[a] = 0
+            continue
+        creators = lib.subtask_creators(0)
+        users = lib.subtask_users()
+        created[a] = sum(1 for c in creators if c == a)
+        borrowed[a] = sum(1 for c, u in zip(creators, users, strict=False) if c != a and a in u)
+    return EpisodeResult(
+        goals_at, first_goal, {a: int(v.sum()) for a, v in visited.items()}, coverage, created,
+        borrowed, checkpoints, join_at, library_id,
+    )
