@@ -91,7 +91,7 @@ class OnlineConfig:
     refresh_interval: int = 10
     refresh_growth: float = 0.0
     nmf_interval: int = 50
-    nmf_interval_max: int = 1000
+    nmf_interval_max: int = 2000
     nmf_iterations: int = 20
     higher_interval: int = 10
     buffer_size: int | None = None
@@ -221,10 +221,17 @@ class LayerModel:
     frontier_desirability: np.ndarray
     lu: object = field(repr=False, default=None)
     boundary_mass: float = 0.05
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_interior(self) -> int:
         return int(self.states.size)
+
+    def dense_basis(self) -> np.ndarray:
+        """Z_copies as a dense read-only (n, n) array, computed once per model and shared."""
+        if "dense" not in self._cache:
+            self._cache["dense"] = _frozen(dense_copy_basis(self))
+        return self._cache["dense"]
 
 
 def _layer_from_dynamics(

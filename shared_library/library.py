@@ -33,7 +33,6 @@ from mlmdp_marl.online import (
     access_matrix,
     build_base_layer,
     build_higher_layer,
-    dense_copy_basis,
     grow_factors,
     refine_factors,
     subtask_basis,
@@ -369,7 +368,7 @@ class SharedTaskLibrary:
             factors = self._factors[layer] if layer < len(self._factors) else None
             if factors is not None and factors.n_subtasks:
                 self._factors[layer] = refine_factors(
-                    dense_copy_basis(model), factors, self.config.nmf_iterations
+                    model.dense_basis(), factors, self.config.nmf_iterations
                 )
         self._last_nmf = self._step
         self._nmf_wait = min(2 * self._nmf_wait, self.config.nmf_interval_max)

@@ -31,6 +31,8 @@ from mlmdp_marl.policies import controlled_row, novelty_log_weights, sample_inde
 __all__ = ["CONDITIONS", "HierarchicalForager"]
 
 CONDITIONS = ("passive", "explore", "hier", "online")
+DENSE_LIMIT = 3000  # base layers up to this size use a shared dense basis once stable
+STABLE_STEPS = 25  # own steps a base model must last before its dense basis is formed
 
 
 class HierarchicalForager:
@@ -70,6 +72,9 @@ class HierarchicalForager:
         self._hl_desirability: np.ndarray | None = None
         self.activations = 0
         self._stale = False
+        self._base = None
+        self._base_age = 0
+        self._dense: np.ndarray | None = None
 
     # ------------------------------------------------------------------ contract
     def act(self, observation: object, view: object) -> int:
@@ -106,6 +111,7 @@ class HierarchicalForager:
         state = self._state(observation, "observation")
         state_next = self._state(observation_next, "observation_next")
         self.counts[state_next] += 1.0
+        self._base_age += 1
         if view is not None and self._version == view.version and self._weights.size:
             self._update_count(view, state_next)
         self._since_refresh += 1
@@ -149,6 +155,12 @@ class HierarchicalForager:
             return
         cfg = view.config
         base = view.layers[0]
+        if base is not self._base:
+            self._base, self._base_age, self._dense = base, 0, None
+        if self._dense is None and base.n_interior <= DENSE_LIMIT and (
+            self._base_age >= STABLE_STEPS or base.copy_basis is not None
+        ):
+            self._dense = base.dense_basis()  # shared by every forager of this model
         counts = self._counts(view)[base.states]
         base_sharpness = 0.0 if self.condition == "hier" else cfg.novelty_sharpness
         log_w = novelty_log_weights(counts, base_sharpness)
@@ -156,7 +168,10 @@ class HierarchicalForager:
         if use_weights_form:
             log_w = log_w + self._instruction_log_factor(view, counts)
         self._weights = np.exp(log_w)
-        self._desirability = layer_desirability(base, self._weights)
+        if self._dense is not None:
+            self._desirability = self._dense @ self._weights + base.frontier_desirability
+        else:
+            self._desirability = layer_desirability(base, self._weights)
         self._stale = False
         self._instruction = None
         self._hl_desirability = None
@@ -205,8 +220,13 @@ class HierarchicalForager:
         local = view.local_index[state_next]
         if local < 0 or self.condition == "hier":
             return
-        self._weights[local] *= np.exp(-view.config.novelty_sharpness)
-        self._stale = True
+        old = self._weights[local]
+        new = old * np.exp(-view.config.novelty_sharpness)
+        self._weights[local] = new
+        if self._dense is not None:  # rank-one update of z = Z w + z_frontier (E9)
+            self._desirability += (new - old) * self._dense[:, local]
+        else:
+            self._stale = True
 
     def _neighbour_desirability(self, view: object, targets: np.ndarray) -> np.ndarray:
         """z at the next states; a state not yet modelled is frontier, worth ``frontier_optimism``

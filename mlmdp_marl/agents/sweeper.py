@@ -9,7 +9,7 @@ the layout and these rules, but not the goal room; it learns only from its own r
 Since its last goal the sweeper keeps the set of cells it has *checked* (entered by a step;
 the cell it stands on after a reset or after a goal is unchecked), ``m_r`` of them in room
 ``r``. Room ``r``'s weight is ``prior_r * miss_r(m_r)``, where ``prior_r`` is 1, except 0 for
-the room of the last goal, and
+the room of the last goal and for rooms too small to hold a rewarded cell (``k_r = 0``), and
 
     miss_r(m) = C(n_r - m, k_r) / C(n_r, k_r)
 
@@ -30,7 +30,8 @@ after ``m`` gains ``prior_r * (miss_r(m) - miss_r(m + 1))`` (detection mass); do
 3. The sweeper walks the path to the target, then plans again. A reward clears the checked
    set and the plan and sets the prior of the room it was found in to 0. If no mass is left
    (possible only if the rules differ from the ones assumed, e.g. another forager took a
-   shared goal), the checked set is cleared and every prior set to 1: a new round.
+   shared goal: with ``goal_mode="shared"`` the sweeper sees only its own rewards), the
+   checked set is cleared and the priors return to their initial values: a new round.
 
 On the corridor of rooms this is spec I.3's sweeper, made adaptive: crossing a room on the
 door row checks its 5 middle cells (a goal room is then missed with probability
@@ -38,8 +39,8 @@ C(13, 5) / C(25, 5) = 2.4%), so the rate rule walks the door row towards one end
 leaves each room as soon as the rest of the map offers more detection per step, and returns
 to a room it crossed without finding the goal only when the other rooms are spent. On any
 layout with rooms (2D grids of rooms, text maps) the same rule is a greedy detection-rate
-search (Blackwell's ratio rule with travel costs). It measured 10% above spec I.3's literal
-sweeper on 20 rooms (docs/RESULTS_baselines.md).
+search (Blackwell's ratio rule with travel costs). It measured 9% above spec I.3's literal
+sweeper on 20 rooms, 605 against 557 goals in 50,000 steps (docs/RESULTS_baselines.md).
 """
 
 from __future__ import annotations

@@ -13,8 +13,8 @@ kept in the JSON too.
 
 Usage (from the repository root)::
 
-    python benchmarks/envs.py            # ~30 s; writes benchmarks/envs.json
-    python benchmarks/envs.py --quick    # ~3 s smoke run
+    python benchmarks/env_speed.py            # ~30 s; writes benchmarks/env_speed.json
+    python benchmarks/env_speed.py --quick    # ~3 s smoke run
 """
 
 from __future__ import annotations
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds per env")
     parser.add_argument("--seed", type=int, default=0, help="seed of the pre-drawn actions")
     parser.add_argument("--quick", action="store_true", help="2,000 steps x 3 rounds")
-    parser.add_argument("--out", type=Path, default=_HERE / "envs.json")
+    parser.add_argument("--out", type=Path, default=_HERE / "env_speed.json")
     args = parser.parse_args(argv)
     steps, rounds = (2_000, 3) if args.quick else (args.steps, args.rounds)
 
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{'yes' if row['within_target'] else 'NO'}"
         )
     record = {
-        "benchmark": "benchmarks/envs.py",
+        "benchmark": "benchmarks/env_speed.py",
         "environment": "rooms_foraging_v0(n_rooms=20, room_size=5, goal_mode='independent', "
         "observation='index')",
         "steps_per_round": steps,

@@ -1,0 +1,160 @@
+"""``mlmdp-marl reproduce fig3``: exploring the 200-state corridor (SEED Fig. 3; spec G.1).
+
+One forager starts at the left end and explores for 1,000 steps (no reward). Conditions per
+form of the hierarchy (``mixture``: the paper's Eq. 2; ``weights``: spec I.4): passive (1,0,0),
+explore (1/2,1/2,0), hier (1/2,0,1/2), online (1/3,1/3,1/3). Metrics: (a) the furthest state
+reached over time, (b) distinct states seen, (c) subtasks per layer over time, (d) the created
+subtasks' factor heatmaps over the corridor.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
+from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
+from mlmdp_marl.experiments.stats import format_table, summarise
+
+__all__ = ["add_arguments", "corridor_run", "fig3_job", "plot_results", "run"]
+
+GENESIS = (4, 4, 4)
+MIXTURES = {"explore": (0.5, 0.5, 0.0), "hier": (0.5, 0.0, 0.5), "online": (1 / 3, 1 / 3, 1 / 3)}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--steps", type=int, default=None, help="steps per run (1000)")
+    parser.add_argument("--states", type=int, default=200, help="corridor length (200)")
+    parser.add_argument("--forms", default="mixture,weights", help="hierarchy forms to run")
+
+
+def corridor_run(condition: str, form: str, seed: int, steps: int, n_states: int,
+                 snapshots: tuple[int, ...] = ()) -> dict[str, Any]:
+    """One corridor run; returns per-step furthest/distinct/subtask counts and D snapshots."""
+    from envs import corridor_v0
+    from mlmdp_marl.agents import HierarchicalForager
+    from mlmdp_marl.online import OnlineConfig
+    from shared_library import SharedTaskLibrary
+
+    env = corridor_v0.parallel_env(n_states=n_states, n_agents=1, max_cycles=steps)
+    weights = MIXTURES.get(condition, (1.0, 0.0, 0.0))
+    config = OnlineConfig(
+        genesis_factors=GENESIS, hierarchy=form, mixture_weights=weights, refresh_interval=1,
+        nmf_interval=10, nmf_interval_max=10, higher_interval=10,
+        passive_weight=weights[0] / max(weights[0] + weights[1], 1e-12),
+        novelty_sharpness=1.0,
+    )
+    library = SharedTaskLibrary.from_env(env, config)
+    agent = "forager_0"
+    forager = HierarchicalForager(agent, n_states, condition=condition, rng=seed)
+    observations, _ = env.reset(seed=seed)
+    furthest, distinct, subtasks = [], [], []
+    seen = np.zeros(n_states, dtype=bool)
+    seen[int(observations[agent])] = True
+    heat = {}
+    for step in range(1, steps + 1):
+        view = library.view()
+        action = forager.act(observations[agent], view)
+        nxt, rewards, _, _, infos = env.step({agent: action})
+        library.record(agent, forager.observe(observations[agent], action, rewards[agent],
+                                              nxt[agent], view))
+        library.commit()
+        observations = nxt
+        seen[int(nxt[agent])] = True
+        furthest.append(int(infos[agent]["furthest"]))
+        distinct.append(int(seen.sum()))
+        subtasks.append([library.n_subtasks(layer) for layer in range(len(GENESIS))])
+        if step in snapshots:
+            view = library.view()
+            if view.factors and view.factors[0].n_subtasks:
+                states = view.layers[0].states
+                image = np.full((view.factors[0].n_subtasks, n_states), np.nan)
+                image[:, states] = view.factors[0].subtask_factor.T
+                heat[step] = image
+    return {"furthest": furthest, "distinct": distinct, "subtasks": subtasks, "heat": heat}
+
+
+def fig3_job(spec: RunSpec) -> list[dict[str, Any]]:
+    p = spec.params
+    out = corridor_run(p["condition"], p["form"], spec.seed, p["steps"], p["n_states"])
+    rows = []
+    for t in range(9, p["steps"], 10):
+        row = {"form": p["form"], "base_condition": p["condition"], "checkpoint": t + 1,
+               "furthest": out["furthest"][t], "distinct": out["distinct"][t]}
+        for layer, count in enumerate(out["subtasks"][t]):
+            row[f"subtasks_layer{layer}"] = count
+        rows.append(row)
+    return rows
+
+
+def run(args: argparse.Namespace) -> int:
+    runs = resolve_runs(args, default=100, quick=3)
+    steps = args.steps or (300 if args.quick else 1000)
+    forms = [f.strip() for f in args.forms.split(",") if f.strip()]
+    conditions = {}
+    for form in forms:
+        for condition in ("passive", "explore", "hier", "online"):
+            if condition == "passive" and form != forms[0]:
+                continue
+            conditions[f"{condition}-{form}"] = {"condition": condition, "form": form}
+    params = {"steps": steps, "n_states": args.states}
+    specs = make_specs("fig3", conditions, spawn_seeds(args.seed, runs), params=params)
+    rows, manifest = record_sweep(args, fig3_job, specs,
+                                  config={"params": params, "conditions": conditions})
+    paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
+    paths += _heatmaps(args, steps, forms)
+    last = max(r["checkpoint"] for r in rows)
+    final = [r for r in rows if r["checkpoint"] == last]
+    table = summarise(final, by=["condition"], value="furthest", unit="seed")
+    print(f"furthest state reached by step {last} (mean +- s.e.m.)")
+    print(format_table(table, ["condition", "n", "mean", "sem"]))
+    print(f"wrote {Path(args.out) / 'results.csv'}, " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _heatmaps(args, steps: int, forms) -> list[Path]:
+    """Panel d: the factor columns of the created subtasks at three times, for one run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    marks = tuple(sorted({max(1, steps // 4), max(1, steps // 2), steps}))
+    out = corridor_run("online", forms[0], int(args.seed), steps, args.states, snapshots=marks)
+    figure, axes = plt.subplots(len(marks), 1, figsize=(8, 2.2 * len(marks)), squeeze=False)
+    for axis, mark in zip(axes[:, 0], marks, strict=True):
+        image = out["heat"].get(mark)
+        if image is not None:
+            axis.imshow(np.log10(np.maximum(image, 1e-12)), aspect="auto", cmap="viridis",
+                        interpolation="nearest")
+        axis.set_title(f"subtask factors at step {mark} (log10 D; blank = unseen)")
+        axis.set_ylabel("subtask")
+    axes[-1, 0].set_xlabel("corridor state")
+    figure.tight_layout()
+    paths = []
+    for fmt in figure_formats(args):
+        path = Path(args.out) / f"fig3d_subtasks.{fmt}"
+        figure.savefig(path, dpi=120)
+        paths.append(path)
+    plt.close(figure)
+    return paths
+
+
+def plot_results(rows, manifest, out_dir, *, formats=("png",)) -> list[Path]:
+    from mlmdp_marl.experiments.plots import plot_curves
+
+    out_dir = Path(out_dir)
+    paths = plot_curves(rows, "checkpoint", "furthest", "condition", out_dir / "fig3a_furthest",
+                        unit="seed", title="Fig. 3a: furthest state reached", xlabel="step",
+                        ylabel="state index", formats=formats)
+    paths += plot_curves(rows, "checkpoint", "distinct", "condition", out_dir / "fig3b_distinct",
+                         unit="seed", title="Fig. 3b: distinct states seen", xlabel="step",
+                         ylabel="states", formats=formats)
+    paths += plot_curves(rows, "checkpoint", "subtasks_layer0", "condition",
+                         out_dir / "fig3c_subtasks", unit="seed",
+                         title="Fig. 3c: subtasks (layer 0)", xlabel="step", ylabel="subtasks",
+                         formats=formats)
+    return paths

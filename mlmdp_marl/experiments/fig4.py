@@ -1,0 +1,131 @@
+"""``mlmdp-marl reproduce fig4``: foraging in the corridor of rooms (SEED Fig. 4; spec G.2).
+
+One forager, 50,000 steps, goals counted. Conditions (settings tuned on env seeds 100-102; the
+reported seeds come from ``SeedSequence(--seed)`` and never include them):
+
+================  ==========================================================================
+hier-weights      the online hierarchy composing the lower task's weights (spec I.4), tuned
+hier-mixture      the paper's Eq. 2 mixture with activation and instruction (E17, E23)
+explore-matched   exploration only, with hier-weights' exploration settings (the ablation)
+explore-tuned     exploration only, tuned on its own
+q_boltzmann       optimistic Q-learning, Boltzmann (tau 0.1)
+q_count           optimistic Q-learning with a count bonus (tau 0.05, beta 0.1)
+random            the passive random walk
+sweeper           the map-knowing upper reference (spec I.3)
+================  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
+from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
+from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
+from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
+from mlmdp_marl.online import OnlineConfig
+
+__all__ = ["CONDITIONS", "add_arguments", "fig4_job", "plot_results", "run"]
+
+TUNED_HIERARCHY = {"passive_weight": 0.0}
+TUNED_EXPLORE = {"passive_weight": 0.0, "novelty_sharpness": 100.0}
+MIXTURE = {"hierarchy": "mixture", "higher_reward": "accumulated", "novelty_sharpness": 3.0}
+
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "hier-weights": {"kind": "online", "config": TUNED_HIERARCHY},
+    "hier-mixture": {"kind": "online", "config": MIXTURE},
+    "explore-matched": {"kind": "explore", "config": TUNED_HIERARCHY},
+    "explore-tuned": {"kind": "explore", "config": TUNED_EXPLORE},
+    "q_boltzmann": {"kind": "q_boltzmann", "config": {}},
+    "q_count": {"kind": "q_count", "config": {}},
+    "random": {"kind": "random", "config": {}},
+    "sweeper": {"kind": "sweeper", "config": {}},
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--steps", type=int, default=None, help="steps per run (50000)")
+    parser.add_argument("--rooms", type=int, default=20, help="rooms in the corridor (20)")
+    parser.add_argument("--conditions", default=",".join(CONDITIONS),
+                        help="comma-separated subset of: " + ", ".join(CONDITIONS))
+
+
+def fig4_job(spec: RunSpec) -> list[dict[str, Any]]:
+    """One run of one condition: cumulative goals at the checkpoints."""
+    p = spec.params
+    env = make_env(n_agents=1, max_cycles=p["steps"], n_rooms=p["n_rooms"], layout=p["layout"])
+    config = OnlineConfig(**{k: tuple(v) if isinstance(v, list) else v
+                             for k, v in p["config"].items()})
+    foragers, libraries = make_foragers(p["kind"], env, spec.seed, config=config,
+                                        library="independent")
+    checkpoints = sorted({int(c) for c in np.linspace(0, p["steps"], 51)[1:]})
+    result = play_foragers(env, foragers, libraries, seed=spec.seed, steps=p["steps"],
+                           checkpoints=checkpoints)
+    agent = next(iter(foragers))
+    return [
+        {"agent": agent, "checkpoint": c, "goals": g, "first_goal": result.first_goal[agent],
+         "distinct_states": result.distinct_states[agent]}
+        for c, g in zip(result.checkpoints, result.goals_at[agent], strict=True)
+    ]
+
+
+def run(args: argparse.Namespace) -> int:
+    runs = resolve_runs(args, default=20, quick=2)
+    steps = args.steps or (2000 if args.quick else 50_000)
+    chosen = [c.strip() for c in args.conditions.split(",") if c.strip()]
+    unknown = sorted(set(chosen) - set(CONDITIONS))
+    if unknown:
+        raise SystemExit(f"unknown conditions {unknown}; choose from {list(CONDITIONS)}")
+    conditions = {name: CONDITIONS[name] for name in chosen}
+    params = {"steps": steps, "n_rooms": args.rooms, "layout": args.layout}
+    specs = make_specs("fig4", conditions, spawn_seeds(args.seed, runs), params=params)
+    rows, manifest = record_sweep(args, fig4_job, specs,
+                                  config={"params": params, "conditions": conditions})
+    paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
+    print(summary_table(rows))
+    print(f"wrote {Path(args.out) / 'results.csv'}, " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def summary_table(rows: list[dict]) -> str:
+    """Goals at the last checkpoint per condition, as a fraction of the sweeper, and paired
+    tests of hier-weights against every other condition."""
+    last = max(r["checkpoint"] for r in rows)
+    final = [r for r in rows if r["checkpoint"] == last]
+    summary = summarise(final, by=["condition"], value="goals", unit="seed")
+    sweeper = next((s["mean"] for s in summary if s["condition"] == "sweeper"), None)
+    table = []
+    for s in summary:
+        row = {"condition": s["condition"], "n": s["n"],
+               "goals": f"{s['mean']:.1f} +- {s['sem']:.1f}"}
+        row["of_sweeper"] = f"{s['mean'] / sweeper:.3f}" if sweeper else "-"
+        table.append(row)
+    text = [f"goals in {last} steps (mean +- s.e.m.)",
+            format_table(table, ["condition", "n", "goals", "of_sweeper"])]
+    names = {s["condition"] for s in summary}
+    tests = []
+    if "hier-weights" in names:
+        for other in sorted(names - {"hier-weights", "sweeper"}):
+            try:
+                c = paired_comparison(final, value="goals", baseline=other,
+                                      treatment="hier-weights")
+            except ValueError:
+                continue
+            tests.append({"versus": other, **c.as_row()})
+    if tests:
+        text.append("hier-weights against each condition, paired by seed")
+        text.append(format_table(tests, ["versus", "n_pairs", "mean_difference",
+                                         "sem_difference", "ratio_of_means", "wilcoxon_pvalue"]))
+    return "\n".join(text)
+
+
+def plot_results(rows, manifest, out_dir, *, formats=("png",)) -> list[Path]:
+    from mlmdp_marl.experiments.plots import plot_curves
+
+    return plot_curves(rows, "checkpoint", "goals", "condition", Path(out_dir) / "fig4_goals",
+                       unit="seed", title="Fig. 4: goals in the corridor of rooms",
+                       xlabel="step", ylabel="goals (cumulative)", formats=formats)
