@@ -201,5 +201,6 @@ def _check_reaches_boundary(
     if stuck.size:
         raise ValueError(
             f"every interior state must reach a boundary state under passive_dynamics; "
-            f"{stuck.size} cannot (first: state {stuck[0]}); the first-exit system is singular there"
+            f"{stuck.size} cannot (first: state {stuck[0]}); the first-exit system is singular "
+            "there"
         )

@@ -83,7 +83,8 @@ def solve_task_basis(
     Args:
         lmdp: the shared LMDP.
         boundary_desirability_basis: Q_b of shape (n_boundary, n_tasks), finite and non-negative;
-            default the identity (task j = "exit at boundary state j", reward 0 there, -inf elsewhere).
+            default the identity (task j = "exit at boundary state j": reward 0 there, -inf
+            elsewhere).
         factorization: reuse a :func:`factorize` result.
 
     Returns:

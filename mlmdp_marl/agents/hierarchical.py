@@ -157,8 +157,10 @@ class HierarchicalForager:
         base = view.layers[0]
         if base is not self._base:
             self._base, self._base_age, self._dense = base, 0, None
-        if self._dense is None and base.n_interior <= DENSE_LIMIT and (
-            self._base_age >= STABLE_STEPS or base.copy_basis is not None
+        if (
+            self._dense is None
+            and base.n_interior <= DENSE_LIMIT
+            and (self._base_age >= STABLE_STEPS or base.copy_basis is not None)
         ):
             self._dense = base.dense_basis()  # shared by every forager of this model
         counts = self._counts(view)[base.states]

@@ -88,7 +88,8 @@ def make_foragers(
         env: a parallel env from :func:`make_env`.
         seed: root seed; each forager's generator comes from ``SeedSequence(seed).spawn``.
         config: the OnlineConfig of the LMDP foragers' libraries.
-        library: "shared" (one library for all foragers) or "independent" (one each).
+        library: "shared" (one library for all foragers), "independent" (one each) or
+            "newcomer-fresh" (all but the last forager share one; the last has its own).
         agent_params: extra keyword arguments for the baseline constructors.
 
     Returns:
@@ -98,8 +99,10 @@ def make_foragers(
 
     if kind not in AGENT_KINDS:
         raise ValueError(f"kind must be one of {AGENT_KINDS}; got {kind!r}")
-    if library not in ("shared", "independent"):
-        raise ValueError(f"library must be 'shared' or 'independent'; got {library!r}")
+    if library not in ("shared", "independent", "newcomer-fresh"):
+        raise ValueError(
+            f"library must be 'shared', 'independent' or 'newcomer-fresh'; got {library!r}"
+        )
     base = env.unwrapped
     agents = sorted(base.possible_agents)
     n_states = base.layout.n_states
@@ -110,10 +113,10 @@ def make_foragers(
     libraries: dict[str, Any] = {a: None for a in agents}
     if kind in ("online", "explore", "hier", "passive"):
         config = config or OnlineConfig()
-        shared = SharedTaskLibrary.from_env(env, config) if library == "shared" else None
+        shared = SharedTaskLibrary.from_env(env, config) if library != "independent" else None
         for a in agents:
             foragers[a] = HierarchicalForager(a, n_states, condition=kind, rng=rngs[a])
-            if shared is not None:
+            if shared is not None and not (library == "newcomer-fresh" and a == agents[-1]):
                 libraries[a] = shared
             else:
                 own = SharedTaskLibrary(base.passive_dynamics(), base.layout.move_table, config)
@@ -181,8 +184,10 @@ def play_foragers(
         lib = libraries.get(a)
         if lib is not None and all(lib is not other for other in unique_libraries):
             unique_libraries.append(lib)
-    library_id = {a: next((i for i, lib in enumerate(unique_libraries) if lib is libraries[a]),
-                          -1) for a in agents}
+    library_id = {
+        a: next((i for i, lib in enumerate(unique_libraries) if lib is libraries[a]), -1)
+        for a in agents
+    }
     checkpoints = sorted(int(c) for c in checkpoints if 0 < int(c) <= steps)
     observations, _ = env.reset(seed=int(seed))
     n_states = env.unwrapped.layout.n_states
@@ -195,8 +200,7 @@ def play_foragers(
     for step in range(1, steps + 1):
         if not env.agents:
             break
-        views = {a: (libraries[a].view() if libraries.get(a) is not None else None)
-                 for a in agents}
+        views = {a: (libraries[a].view() if libraries.get(a) is not None else None) for a in agents}
         actions = {}
         for a in agents:
             actions[a] = 0 if step <= join_at[a] else foragers[a].act(observations[a], views[a])
@@ -235,6 +239,13 @@ def play_foragers(
         created[a] = sum(1 for c in creators if c == a)
         borrowed[a] = sum(1 for c, u in zip(creators, users, strict=False) if c != a and a in u)
     return EpisodeResult(
-        goals_at, first_goal, {a: int(v.sum()) for a, v in visited.items()}, coverage, created,
-        borrowed, checkpoints, join_at, library_id,
+        goals_at,
+        first_goal,
+        {a: int(v.sum()) for a, v in visited.items()},
+        coverage,
+        created,
+        borrowed,
+        checkpoints,
+        join_at,
+        library_id,
     )

@@ -31,8 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--forms", default="mixture,weights", help="hierarchy forms to run")
 
 
-def corridor_run(condition: str, form: str, seed: int, steps: int, n_states: int,
-                 snapshots: tuple[int, ...] = ()) -> dict[str, Any]:
+def corridor_run(
+    condition: str, form: str, seed: int, steps: int, n_states: int, snapshots: tuple[int, ...] = ()
+) -> dict[str, Any]:
     """One corridor run; returns per-step furthest/distinct/subtask counts and D snapshots."""
     from envs import corridor_v0
     from mlmdp_marl.agents import HierarchicalForager
@@ -42,8 +43,13 @@ def corridor_run(condition: str, form: str, seed: int, steps: int, n_states: int
     env = corridor_v0.parallel_env(n_states=n_states, n_agents=1, max_cycles=steps)
     weights = MIXTURES.get(condition, (1.0, 0.0, 0.0))
     config = OnlineConfig(
-        genesis_factors=GENESIS, hierarchy=form, mixture_weights=weights, refresh_interval=1,
-        nmf_interval=10, nmf_interval_max=10, higher_interval=10,
+        genesis_factors=GENESIS,
+        hierarchy=form,
+        mixture_weights=weights,
+        refresh_interval=1,
+        nmf_interval=10,
+        nmf_interval_max=10,
+        higher_interval=10,
         passive_weight=weights[0] / max(weights[0] + weights[1], 1e-12),
         novelty_sharpness=1.0,
     )
@@ -59,8 +65,9 @@ def corridor_run(condition: str, form: str, seed: int, steps: int, n_states: int
         view = library.view()
         action = forager.act(observations[agent], view)
         nxt, rewards, _, _, infos = env.step({agent: action})
-        library.record(agent, forager.observe(observations[agent], action, rewards[agent],
-                                              nxt[agent], view))
+        library.record(
+            agent, forager.observe(observations[agent], action, rewards[agent], nxt[agent], view)
+        )
         library.commit()
         observations = nxt
         seen[int(nxt[agent])] = True
@@ -82,8 +89,13 @@ def fig3_job(spec: RunSpec) -> list[dict[str, Any]]:
     out = corridor_run(p["condition"], p["form"], spec.seed, p["steps"], p["n_states"])
     rows = []
     for t in range(9, p["steps"], 10):
-        row = {"form": p["form"], "base_condition": p["condition"], "checkpoint": t + 1,
-               "furthest": out["furthest"][t], "distinct": out["distinct"][t]}
+        row = {
+            "form": p["form"],
+            "base_condition": p["condition"],
+            "checkpoint": t + 1,
+            "furthest": out["furthest"][t],
+            "distinct": out["distinct"][t],
+        }
         for layer, count in enumerate(out["subtasks"][t]):
             row[f"subtasks_layer{layer}"] = count
         rows.append(row)
@@ -102,8 +114,9 @@ def run(args: argparse.Namespace) -> int:
             conditions[f"{condition}-{form}"] = {"condition": condition, "form": form}
     params = {"steps": steps, "n_states": args.states}
     specs = make_specs("fig3", conditions, spawn_seeds(args.seed, runs), params=params)
-    rows, manifest = record_sweep(args, fig3_job, specs,
-                                  config={"params": params, "conditions": conditions})
+    rows, manifest = record_sweep(
+        args, fig3_job, specs, config={"params": params, "conditions": conditions}
+    )
     paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
     paths += _heatmaps(args, steps, forms)
     last = max(r["checkpoint"] for r in rows)
@@ -128,8 +141,12 @@ def _heatmaps(args, steps: int, forms) -> list[Path]:
     for axis, mark in zip(axes[:, 0], marks, strict=True):
         image = out["heat"].get(mark)
         if image is not None:
-            axis.imshow(np.log10(np.maximum(image, 1e-12)), aspect="auto", cmap="viridis",
-                        interpolation="nearest")
+            axis.imshow(
+                np.log10(np.maximum(image, 1e-12)),
+                aspect="auto",
+                cmap="viridis",
+                interpolation="nearest",
+            )
         axis.set_title(f"subtask factors at step {mark} (log10 D; blank = unseen)")
         axis.set_ylabel("subtask")
     axes[-1, 0].set_xlabel("corridor state")
@@ -147,14 +164,40 @@ def plot_results(rows, manifest, out_dir, *, formats=("png",)) -> list[Path]:
     from mlmdp_marl.experiments.plots import plot_curves
 
     out_dir = Path(out_dir)
-    paths = plot_curves(rows, "checkpoint", "furthest", "condition", out_dir / "fig3a_furthest",
-                        unit="seed", title="Fig. 3a: furthest state reached", xlabel="step",
-                        ylabel="state index", formats=formats)
-    paths += plot_curves(rows, "checkpoint", "distinct", "condition", out_dir / "fig3b_distinct",
-                         unit="seed", title="Fig. 3b: distinct states seen", xlabel="step",
-                         ylabel="states", formats=formats)
-    paths += plot_curves(rows, "checkpoint", "subtasks_layer0", "condition",
-                         out_dir / "fig3c_subtasks", unit="seed",
-                         title="Fig. 3c: subtasks (layer 0)", xlabel="step", ylabel="subtasks",
-                         formats=formats)
+    paths = plot_curves(
+        rows,
+        "checkpoint",
+        "furthest",
+        "condition",
+        out_dir / "fig3a_furthest",
+        unit="seed",
+        title="Fig. 3a: furthest state reached",
+        xlabel="step",
+        ylabel="state index",
+        formats=formats,
+    )
+    paths += plot_curves(
+        rows,
+        "checkpoint",
+        "distinct",
+        "condition",
+        out_dir / "fig3b_distinct",
+        unit="seed",
+        title="Fig. 3b: distinct states seen",
+        xlabel="step",
+        ylabel="states",
+        formats=formats,
+    )
+    paths += plot_curves(
+        rows,
+        "checkpoint",
+        "subtasks_layer0",
+        "condition",
+        out_dir / "fig3c_subtasks",
+        unit="seed",
+        title="Fig. 3c: subtasks (layer 0)",
+        xlabel="step",
+        ylabel="subtasks",
+        formats=formats,
+    )
     return paths

@@ -50,25 +50,36 @@ CONDITIONS: dict[str, dict[str, Any]] = {
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=None, help="steps per run (50000)")
     parser.add_argument("--rooms", type=int, default=20, help="rooms in the corridor (20)")
-    parser.add_argument("--conditions", default=",".join(CONDITIONS),
-                        help="comma-separated subset of: " + ", ".join(CONDITIONS))
+    parser.add_argument(
+        "--conditions",
+        default=",".join(CONDITIONS),
+        help="comma-separated subset of: " + ", ".join(CONDITIONS),
+    )
 
 
 def fig4_job(spec: RunSpec) -> list[dict[str, Any]]:
     """One run of one condition: cumulative goals at the checkpoints."""
     p = spec.params
     env = make_env(n_agents=1, max_cycles=p["steps"], n_rooms=p["n_rooms"], layout=p["layout"])
-    config = OnlineConfig(**{k: tuple(v) if isinstance(v, list) else v
-                             for k, v in p["config"].items()})
-    foragers, libraries = make_foragers(p["kind"], env, spec.seed, config=config,
-                                        library="independent")
+    config = OnlineConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in p["config"].items()}
+    )
+    foragers, libraries = make_foragers(
+        p["kind"], env, spec.seed, config=config, library="independent"
+    )
     checkpoints = sorted({int(c) for c in np.linspace(0, p["steps"], 51)[1:]})
-    result = play_foragers(env, foragers, libraries, seed=spec.seed, steps=p["steps"],
-                           checkpoints=checkpoints)
+    result = play_foragers(
+        env, foragers, libraries, seed=spec.seed, steps=p["steps"], checkpoints=checkpoints
+    )
     agent = next(iter(foragers))
     return [
-        {"agent": agent, "checkpoint": c, "goals": g, "first_goal": result.first_goal[agent],
-         "distinct_states": result.distinct_states[agent]}
+        {
+            "agent": agent,
+            "checkpoint": c,
+            "goals": g,
+            "first_goal": result.first_goal[agent],
+            "distinct_states": result.distinct_states[agent],
+        }
         for c, g in zip(result.checkpoints, result.goals_at[agent], strict=True)
     ]
 
@@ -83,8 +94,9 @@ def run(args: argparse.Namespace) -> int:
     conditions = {name: CONDITIONS[name] for name in chosen}
     params = {"steps": steps, "n_rooms": args.rooms, "layout": args.layout}
     specs = make_specs("fig4", conditions, spawn_seeds(args.seed, runs), params=params)
-    rows, manifest = record_sweep(args, fig4_job, specs,
-                                  config={"params": params, "conditions": conditions})
+    rows, manifest = record_sweep(
+        args, fig4_job, specs, config={"params": params, "conditions": conditions}
+    )
     paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
     print(summary_table(rows))
     print(f"wrote {Path(args.out) / 'results.csv'}, " + ", ".join(str(p) for p in paths))
@@ -100,32 +112,58 @@ def summary_table(rows: list[dict]) -> str:
     sweeper = next((s["mean"] for s in summary if s["condition"] == "sweeper"), None)
     table = []
     for s in summary:
-        row = {"condition": s["condition"], "n": s["n"],
-               "goals": f"{s['mean']:.1f} +- {s['sem']:.1f}"}
+        row = {
+            "condition": s["condition"],
+            "n": s["n"],
+            "goals": f"{s['mean']:.1f} +- {s['sem']:.1f}",
+        }
         row["of_sweeper"] = f"{s['mean'] / sweeper:.3f}" if sweeper else "-"
         table.append(row)
-    text = [f"goals in {last} steps (mean +- s.e.m.)",
-            format_table(table, ["condition", "n", "goals", "of_sweeper"])]
+    text = [
+        f"goals in {last} steps (mean +- s.e.m.)",
+        format_table(table, ["condition", "n", "goals", "of_sweeper"]),
+    ]
     names = {s["condition"] for s in summary}
     tests = []
     if "hier-weights" in names:
         for other in sorted(names - {"hier-weights", "sweeper"}):
             try:
-                c = paired_comparison(final, value="goals", baseline=other,
-                                      treatment="hier-weights")
+                c = paired_comparison(
+                    final, value="goals", baseline=other, treatment="hier-weights"
+                )
             except ValueError:
                 continue
             tests.append({"versus": other, **c.as_row()})
     if tests:
         text.append("hier-weights against each condition, paired by seed")
-        text.append(format_table(tests, ["versus", "n_pairs", "mean_difference",
-                                         "sem_difference", "ratio_of_means", "wilcoxon_pvalue"]))
+        text.append(
+            format_table(
+                tests,
+                [
+                    "versus",
+                    "n_pairs",
+                    "mean_difference",
+                    "sem_difference",
+                    "ratio_of_means",
+                    "wilcoxon_pvalue",
+                ],
+            )
+        )
     return "\n".join(text)
 
 
 def plot_results(rows, manifest, out_dir, *, formats=("png",)) -> list[Path]:
     from mlmdp_marl.experiments.plots import plot_curves
 
-    return plot_curves(rows, "checkpoint", "goals", "condition", Path(out_dir) / "fig4_goals",
-                       unit="seed", title="Fig. 4: goals in the corridor of rooms",
-                       xlabel="step", ylabel="goals (cumulative)", formats=formats)
+    return plot_curves(
+        rows,
+        "checkpoint",
+        "goals",
+        "condition",
+        Path(out_dir) / "fig4_goals",
+        unit="seed",
+        title="Fig. 4: goals in the corridor of rooms",
+        xlabel="step",
+        ylabel="goals (cumulative)",
+        formats=formats,
+    )

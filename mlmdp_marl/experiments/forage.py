@@ -27,13 +27,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", type=int, default=4, help="foragers K (default 4)")
     parser.add_argument("--steps", type=int, default=None, help="steps per run (default 5000)")
     parser.add_argument("--rooms", type=int, default=20, help="rooms in the corridor (20)")
-    parser.add_argument("--kind", default="online", choices=AGENT_KINDS[:4],
-                        help="LMDP forager condition (default online)")
+    parser.add_argument(
+        "--kind",
+        default="online",
+        choices=AGENT_KINDS[:4],
+        help="LMDP forager condition (default online)",
+    )
     parser.add_argument("--library", default="both", choices=("both", "shared", "independent"))
     parser.add_argument("--goal-mode", default="independent", choices=("independent", "shared"))
     parser.add_argument("--count-scope", default="agent", choices=("agent", "shared"))
     parser.add_argument("--hierarchy", default="weights", choices=("weights", "mixture", "none"))
     parser.add_argument("--no-sweeper", action="store_true", help="skip the sweeper reference")
+    parser.add_argument(
+        "--newcomer",
+        type=int,
+        default=None,
+        metavar="STEP",
+        help="the last forager joins at STEP: its goals in the next 5000 steps "
+        "with the matured shared library against a fresh library of its own",
+    )
 
 
 def _checkpoints(steps: int) -> list[int]:
@@ -46,34 +58,48 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
     """One run: rows per forager x checkpoint (goals so far) with the run's sharing figures."""
     p = spec.params
     env = make_env(
-        n_agents=p["n_agents"], max_cycles=p["steps"], n_rooms=p["n_rooms"], layout=p["layout"],
+        n_agents=p["n_agents"],
+        max_cycles=p["steps"],
+        n_rooms=p["n_rooms"],
+        layout=p["layout"],
         goal_mode=p["goal_mode"],
     )
     config = OnlineConfig.from_dict(p["config"])
     foragers, libraries = make_foragers(
         p["kind"], env, spec.seed, config=config, library=p["library"]
     )
+    newcomer = p.get("newcomer_at")
+    join_at = {sorted(foragers)[-1]: newcomer} if newcomer else None
+    marks = _checkpoints(p["steps"]) + ([newcomer + 1000, newcomer + 5000] if newcomer else [])
     result = play_foragers(
-        env, foragers, libraries, seed=spec.seed, steps=p["steps"],
-        checkpoints=_checkpoints(p["steps"]),
+        env,
+        foragers,
+        libraries,
+        seed=spec.seed,
+        steps=p["steps"],
+        checkpoints=sorted(set(marks)),
+        join_at=join_at,
     )
     rows = []
     for agent in sorted(foragers):
         coverage = result.coverage_step.get(result.library_of[agent])
         for checkpoint, goals in zip(result.checkpoints, result.goals_at[agent], strict=True):
-            rows.append({
-                "agent": agent,
-                "kind": p["kind"],
-                "library": p["library"],
-                "n_agents": p["n_agents"],
-                "checkpoint": checkpoint,
-                "goals": goals,
-                "first_goal": result.first_goal[agent],
-                "distinct_states": result.distinct_states[agent],
-                "coverage_step": coverage,
-                "subtasks_created": result.subtasks_created[agent],
-                "subtasks_borrowed": result.subtasks_borrowed[agent],
-            })
+            rows.append(
+                {
+                    "agent": agent,
+                    "kind": p["kind"],
+                    "library": p["library"],
+                    "n_agents": p["n_agents"],
+                    "checkpoint": checkpoint,
+                    "goals": goals,
+                    "first_goal": result.first_goal[agent],
+                    "distinct_states": result.distinct_states[agent],
+                    "coverage_step": coverage,
+                    "subtasks_created": result.subtasks_created[agent],
+                    "subtasks_borrowed": result.subtasks_borrowed[agent],
+                    "joined_at": result.joined_at[agent],
+                }
+            )
     return rows
 
 
@@ -82,10 +108,20 @@ def run(args: argparse.Namespace) -> int:
     steps = args.steps or (1000 if args.quick else 5000)
     config = OnlineConfig(count_scope=args.count_scope, hierarchy=args.hierarchy)
     params = {
-        "n_agents": args.agents, "steps": steps, "n_rooms": args.rooms, "layout": args.layout,
-        "goal_mode": args.goal_mode, "kind": args.kind, "config": config.to_dict(),
+        "n_agents": args.agents,
+        "steps": steps,
+        "n_rooms": args.rooms,
+        "layout": args.layout,
+        "goal_mode": args.goal_mode,
+        "kind": args.kind,
+        "config": config.to_dict(),
     }
     modes = ("shared", "independent") if args.library == "both" else (args.library,)
+    if args.newcomer:
+        params["newcomer_at"] = args.newcomer
+        steps = max(steps, args.newcomer + 5000)
+        params["steps"] = steps
+        modes = ("shared", "newcomer-fresh")
     conditions = {f"{args.kind}-{mode}": {"library": mode} for mode in modes}
     if not args.no_sweeper:
         conditions["sweeper"] = {"kind": "sweeper", "library": "independent"}
@@ -93,8 +129,10 @@ def run(args: argparse.Namespace) -> int:
     rows, manifest = record_sweep(args, forage_job, specs, config=params)
     paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
     _print_summary(rows, args.kind, modes, steps)
-    print(f"wrote {Path(args.out) / 'results.csv'}, {Path(args.out) / 'manifest.json'}, "
-          + ", ".join(str(path) for path in paths))
+    print(
+        f"wrote {Path(args.out) / 'results.csv'}, {Path(args.out) / 'manifest.json'}, "
+        + ", ".join(str(path) for path in paths)
+    )
     return 0
 
 
@@ -115,8 +153,7 @@ def _print_summary(rows: list[dict], kind: str, modes, steps: int) -> None:
         row = {"condition": condition}
         for column in ("goals", "first_goal", "subtasks_created", "subtasks_borrowed"):
             summary = summarise(chosen, by=["condition"], value=column, unit="seed")
-            row[column] = (f"{summary[0]['mean']:.1f} +- {summary[0]['sem']:.1f}"
-                           if summary else "-")
+            row[column] = f"{summary[0]['mean']:.1f} +- {summary[0]['sem']:.1f}" if summary else "-"
         if sweeper_mean:
             row["of_sweeper"] = f"{np.mean([r['goals'] for r in chosen]) / sweeper_mean:.2f}"
         table.append(row)
@@ -125,12 +162,31 @@ def _print_summary(rows: list[dict], kind: str, modes, steps: int) -> None:
     print(format_table(table, columns + (["of_sweeper"] if sweeper_mean else [])))
     if len(modes) == 2:
         per_seed = [dict(r, goals=r["goals"]) for r in final if r["condition"] != "sweeper"]
+        if modes[1] == "newcomer-fresh":
+            joined = max(r["joined_at"] for r in rows)
+            per_seed = [
+                r
+                for r in rows
+                if r["joined_at"] == joined
+                and r["joined_at"] > 0
+                and r["checkpoint"] == joined + 5000
+            ]
+            print(f"newcomer (joined at step {joined}): goals in its first 5000 steps")
         comparison = paired_comparison(
-            per_seed, value="goals", baseline=f"{kind}-independent", treatment=f"{kind}-shared"
+            per_seed, value="goals", baseline=f"{kind}-{modes[1]}", treatment=f"{kind}-shared"
         )
-        print(format_table([comparison.as_row()],
-                           ["n_pairs", "mean_difference", "sem_difference", "ratio_of_means",
-                            "wilcoxon_pvalue"]))
+        print(
+            format_table(
+                [comparison.as_row()],
+                [
+                    "n_pairs",
+                    "mean_difference",
+                    "sem_difference",
+                    "ratio_of_means",
+                    "wilcoxon_pvalue",
+                ],
+            )
+        )
 
 
 def plot_results(rows, manifest, out_dir, *, formats=("png",)) -> list[Path]:
@@ -138,6 +194,14 @@ def plot_results(rows, manifest, out_dir, *, formats=("png",)) -> list[Path]:
 
     out_dir = Path(out_dir)
     return plot_curves(
-        rows, "checkpoint", "goals", "condition", out_dir / "forage_goals", unit="seed",
-        title="goals per forager", xlabel="step", ylabel="goals (cumulative)", formats=formats,
+        rows,
+        "checkpoint",
+        "goals",
+        "condition",
+        out_dir / "forage_goals",
+        unit="seed",
+        title="goals per forager",
+        xlabel="step",
+        ylabel="goals (cumulative)",
+        formats=formats,
     )
