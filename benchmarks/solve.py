@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/solve.py            # every case, about 2-3 minutes on 2 cores
+    python benchmarks/solve.py            # every case, about 4-5 minutes on 2 cores
     python benchmarks/solve.py --only rooms519-full grid1000-auto
 
 Each case runs in a fresh interpreter (``--child CASE``) so that peak memory is that of one case.
@@ -171,19 +171,23 @@ def _single_case(meter: Meter, lmdp, *, dense: bool, dense_repeats: int | None =
         meter.rows[-1]["max_rel_diff"] = float(np.max(np.abs(x - z) / z))
 
 
-def _full_case(meter: Meter, lmdp, *, dense: bool, repeats: int | None = None) -> None:
+def _full_case(
+    meter: Meter, lmdp, *, dense: bool, repeats: int | None = None, end_to_end: bool = True
+) -> None:
+    """Full basis; ``end_to_end=False`` skips ``solve_full_basis`` (= factorize + solve)."""
     n = lmdp.n_interior
     aug, _ = full_basis_lmdp(lmdp)
     k = aug.n_boundary
     info = {"n": n, "rhs": k}
-    meter.run(
-        "solve_full_basis",
-        lambda: solve_full_basis(lmdp),
-        repeats=repeats,
-        method="auto",
-        ours=True,
-        **info,
-    )
+    if end_to_end:
+        meter.run(
+            "solve_full_basis",
+            lambda: solve_full_basis(lmdp),
+            repeats=repeats,
+            method="auto",
+            ours=True,
+            **info,
+        )
     meter.run("augment (E11)", lambda: full_basis_lmdp(lmdp), repeats=repeats, method="-", **info)
     fact = meter.run(
         "factorize", lambda: factorize(aug, method="lu"), repeats=repeats, method="lu", **info
@@ -248,7 +252,7 @@ def case_grid100_single(meter: Meter) -> None:
 
 
 def case_grid100_full(meter: Meter) -> None:
-    _full_case(meter, square_grid(100), dense=True, repeats=1)
+    _full_case(meter, square_grid(100), dense=True, repeats=1, end_to_end=False)
 
 
 def _grid317(meter: Meter, method: str) -> None:
@@ -305,9 +309,9 @@ def case_grid1000_auto(meter: Meter) -> None:
         lambda: solve_desirability(lmdp),
         n=n,
         rhs=1,
-        method="auto",
+        method="auto (sweep)",
         ours=True,
-        repeats=1,
+        repeats=3,
     )
     meter.rows[-1]["log10_span"] = _log10_span(solution.log_desirability)
     meter.rows[-2].update(_accuracy(plain.log_desirability, solution.log_desirability))

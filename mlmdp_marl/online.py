@@ -26,6 +26,7 @@ __all__ = [
     "FactorPair",
     "LayerModel",
     "OnlineConfig",
+    "SPEC_DEFAULTS",
     "build_base_layer",
     "build_higher_layer",
     "dense_copy_basis",
@@ -39,9 +40,23 @@ __all__ = [
 _FLOOR = 1e-300
 
 
+def _is_whole(value: object) -> bool:
+    """True for an int (not bool) or a finite float with an integral value."""
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    if isinstance(value, (int, np.integer)):
+        return True
+    return isinstance(value, (float, np.floating)) and np.isfinite(value) and value == int(value)
+
+
 @dataclass(frozen=True)
 class OnlineConfig:
     """Settings of the online hierarchy and of the foragers that use it (spec F.8, I.4).
+
+    The defaults are the weights-form settings tuned on env seeds 100-102 of the 20-room task
+    (docs/RESULTS.md): r_i = -1, alpha_p = 0, kappa = 20, beta_h = 30, c_h = 0.5, beta_f = 3.
+    The spec's proposals (r_i = -0.1, alpha_p = 1/8, kappa = 10, beta_h = 10) reach about half
+    the goals; :data:`SPEC_DEFAULTS` holds them.
 
     Attributes:
         state_reward: r_i^0, the base interior reward per step.
@@ -73,7 +88,7 @@ class OnlineConfig:
         count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
     """
 
-    state_reward: float = -0.1
+    state_reward: float = -1.0
     temperature: float = 1.0
     boundary_mass: float = 0.05
     access_scale: float = 0.05
@@ -82,9 +97,9 @@ class OnlineConfig:
     higher_reward: str = "constant"
     higher_cost: float = 0.5
     novelty_sharpness: float = 3.0
-    higher_novelty_sharpness: float = 10.0
-    instruction_sharpness: float = 10.0
-    passive_weight: float = 0.125
+    higher_novelty_sharpness: float = 30.0
+    instruction_sharpness: float = 20.0
+    passive_weight: float = 0.0
     mixture_weights: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
     instruction_scale: float = 10.0
     frontier_optimism: float = 1.0
@@ -100,7 +115,12 @@ class OnlineConfig:
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
             value = getattr(self, name)
-            if isinstance(value, bool) or not np.isfinite(value) or value <= 0:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.number))
+                or not np.isfinite(value)
+                or value <= 0
+            ):
                 raise ValueError(f"{name} must be finite and > 0; got {value!r}")
 
         for name in ("temperature", "boundary_mass", "higher_cost", "frontier_optimism"):
@@ -121,13 +141,18 @@ class OnlineConfig:
         if not 0 <= self.passive_weight <= 1:
             raise ValueError(f"passive_weight must lie in [0, 1]; got {self.passive_weight!r}")
         weights = np.asarray(self.mixture_weights, dtype=float)
-        if weights.shape != (3,) or np.any(weights < 0) or weights.sum() <= 0:
+        if (
+            weights.shape != (3,)
+            or not np.all(np.isfinite(weights))
+            or np.any(weights < 0)
+            or weights.sum() <= 0
+        ):
             raise ValueError(
                 f"mixture_weights must be 3 non-negative numbers, not all 0; got "
                 f"{self.mixture_weights!r}"
             )
         factors = tuple(self.genesis_factors)
-        if any(isinstance(k, bool) or int(k) != k or k < 1 for k in factors):
+        if not factors or any(not _is_whole(k) or k < 1 for k in factors):
             raise ValueError(f"genesis_factors must be integers >= 1; got {factors!r}")
         object.__setattr__(self, "genesis_factors", tuple(int(k) for k in factors))
         object.__setattr__(self, "mixture_weights", tuple(float(w) for w in weights))
@@ -151,10 +176,10 @@ class OnlineConfig:
             "nmf_interval_max",
         ):
             value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < 1:
+            if not _is_whole(value) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
         if self.buffer_size is not None and (
-            int(self.buffer_size) != self.buffer_size or self.buffer_size < 1
+            not _is_whole(self.buffer_size) or self.buffer_size < 1
         ):
             raise ValueError(
                 f"buffer_size must be None or an integer >= 1; got {self.buffer_size!r}"
@@ -177,6 +202,15 @@ class OnlineConfig:
         return cls(**converted)
 
 
+SPEC_DEFAULTS = {
+    "state_reward": -0.1,
+    "passive_weight": 0.125,
+    "instruction_sharpness": 10.0,
+    "higher_novelty_sharpness": 10.0,
+}
+"""The spec's F.8 / I.4 proposals where the tuned defaults differ from them."""
+
+
 @dataclass(frozen=True)
 class FactorPair:
     """Non-negative factors ``Z ~ D W`` of one layer: D (n_interior, n_subtasks), W (n_subtasks,
@@ -184,6 +218,12 @@ class FactorPair:
 
     subtask_factor: np.ndarray
     mixing_factor: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("subtask_factor", "mixing_factor"):
+            array = np.array(getattr(self, name), dtype=np.float64)
+            array.flags.writeable = False
+            object.__setattr__(self, name, array)
 
     @property
     def n_subtasks(self) -> int:
@@ -250,6 +290,9 @@ def _layer_from_dynamics(
     copy_rhs = np.diag(scaled * eps) if not sp.issparse(dynamics) else None
     frontier_rhs = scaled * frontier_mass * config.frontier_optimism
     if sp.issparse(dynamics):
+        dynamics = sp.csr_array(dynamics)
+        for part in (dynamics.data, dynamics.indices, dynamics.indptr):
+            part.flags.writeable = False
         system = sp.csc_array(sp.eye_array(n, format="csc") - sp.diags_array(scaled) @ dynamics)
         lu = spla.splu(
             system,
@@ -260,7 +303,8 @@ def _layer_from_dynamics(
         copy_basis = None  # the base layer keeps only its factorisation (see layer_desirability)
         frontier = lu.solve(frontier_rhs)
     else:
-        system = np.eye(n) - scaled[:, None] * np.asarray(dynamics)
+        dynamics = _frozen(np.array(dynamics, dtype=np.float64))
+        system = np.eye(n) - scaled[:, None] * dynamics
         lu = scipy.linalg.lu_factor(system)
         copy_basis = scipy.linalg.lu_solve(lu, copy_rhs)
         frontier = scipy.linalg.lu_solve(lu, frontier_rhs)

@@ -7,10 +7,11 @@ Equations (row form, ALGORITHM.md A.2-A.5):
     (E4)  z_I <- M_I (R_II z_I + R_IB z_B)                  (power iteration, the reference)
 
 One sparse LU factorisation of ``I - M_I R_II`` serves any number of right-hand sides. Beyond
-``ITERATIVE_THRESHOLD`` interior states a Jacobi-preconditioned BiCGSTAB is used instead. Where
-desirabilities underflow float64 (long corridors reach 1e-2000), ``solve_desirability`` returns a
-finite log-desirability computed by a sweep of windowed solves, each rescaled so that it is exact in
-float64 (see ``_log_sweep``).
+``ITERATIVE_THRESHOLD`` interior states ``factorize`` falls back to Jacobi-preconditioned BiCGSTAB,
+which is only normwise accurate (z far below max z can be wrong by any factor). Where desirabilities
+underflow float64 (long corridors reach 1e-2000), ``solve_desirability`` returns a finite, exact
+log-desirability computed by a sweep of windowed solves, each rescaled so that it is exact in
+float64 (see ``_log_sweep``); a single-task "auto" solve beyond the threshold goes straight to it.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse import csgraph
 
 from mlmdp_marl.lmdp import LMDP
 
@@ -40,6 +42,11 @@ __all__ = [
 ITERATIVE_THRESHOLD = 250_000
 LOG_TINY = -700.0  # below exp(-700) float64 loses relative accuracy (subnormals from -708)
 _ACCEPT_BELOW_SCALE = 450.0  # accepted states lie within exp(-450) of a sweep's scale
+LOG_UNDERFLOW = -745.0  # exp(x) is 0 in float64 below this
+SWEEP_INITIAL_RADIUS = 64  # hops of the first window of the log sweep
+SWEEP_BAND = 120.0  # nats of decay a sweep round aims to accept
+SWEEP_MARGIN = 30.0  # accepted z lie exp(30) above the truncation estimate (relative error < 1e-13)
+_SWEEP_MIN_WINDOW = 4096  # smaller windows grow towards a 450-nat band
 
 
 class ConvergenceWarning(UserWarning):
@@ -51,10 +58,11 @@ class LMDPSolution:
     """The result of a first-exit solve.
 
     Attributes:
-        desirability: z = exp(V / lambda), shape (n_states,) or (n_states, n_tasks). Boundary rows
-            hold the boundary desirabilities. May underflow to 0 where ``log_desirability`` is finite.
+        desirability: z = exp(V / lambda), shape (n_states,) or (n_states, n_tasks). Boundary
+            rows hold the boundary desirabilities. May underflow to 0 where ``log_desirability``
+            is finite.
         log_desirability: log z, same shape; ``-inf`` where z is exactly 0.
-        method: "lu", "iterative" or "power".
+        method: "lu", "iterative", "sweep" (the log-space sweep of ``_log_sweep``) or "power".
         n_iter: iterations used (1 for a direct solve).
         converged: False when an iterative method hit ``max_iter``.
     """
@@ -104,8 +112,9 @@ def factorize(
     Args:
         lmdp: the problem.
         method: "lu" (sparse LU, symmetric ordering and diagonal pivots, which keeps the M-matrix
-            elimination sign-stable), "iterative" (BiCGSTAB, Jacobi-preconditioned) or "auto"
-            (LU up to ``ITERATIVE_THRESHOLD`` interior states).
+            elimination sign-stable), "iterative" (BiCGSTAB, Jacobi-preconditioned; its tolerance
+            is normwise, so it is accurate only near max z) or "auto" (LU up to
+            ``ITERATIVE_THRESHOLD`` interior states).
         rtol, max_iter: tolerance and iteration cap of the iterative method.
     """
     if not isinstance(lmdp, LMDP):
@@ -199,20 +208,47 @@ def solve_desirability(
         boundary_desirability: z_B of shape (n_boundary,) or (n_boundary, n_tasks); defaults to
             exp(r_b / lambda) from ``lmdp.state_reward``.
         factorization: a :func:`factorize` result for ``lmdp`` to reuse.
-        method: as in :func:`factorize`, when no factorisation is given.
-        log_space: compute an exact log-desirability where z underflows (single task only).
-            ``None`` (default) does so when the plain solve underflows.
+        method: as in :func:`factorize`, when no factorisation is given. "iterative" (BiCGSTAB) is
+            only normwise accurate: desirabilities far below max z can be off by any factor, or 0.
+        log_space: compute an exact log-desirability where z underflows (single task only), by the
+            windowed sweep of :func:`_log_sweep`. ``None`` (default) does so when the plain solve
+            underflows; a single-task "auto" solve above ``ITERATIVE_THRESHOLD`` interior states
+            goes straight to the sweep (exact, where BiCGSTAB would only be normwise accurate).
+            ``True`` skips the plain solve unless an LU ``factorization`` is given (its solve is
+            then the sweep's first round). ``False``: the plain solve only.
 
     Returns:
-        LMDPSolution with arrays of shape (n_states,) or (n_states, n_tasks).
+        LMDPSolution with arrays of shape (n_states,) or (n_states, n_tasks). ``method`` is
+        "sweep" when the values come from the log-space sweep.
     """
     if not isinstance(lmdp, LMDP):
         raise TypeError(f"lmdp must be an LMDP; got {type(lmdp).__name__}")
+    if method not in ("auto", "lu", "iterative"):
+        raise ValueError(f"method must be 'auto', 'lu' or 'iterative'; got {method!r}")
     z_boundary = _boundary_values(lmdp, boundary_desirability)
+    if log_space and z_boundary.ndim != 1:
+        raise ValueError("log_space solves take one task (boundary_desirability of 1 dim)")
+    if factorization is not None and factorization.lmdp is not lmdp:
+        raise ValueError("factorization was built for another LMDP")
+    if boundary_desirability is None:
+        log_boundary = lmdp.state_reward[lmdp.boundary_states] / lmdp.temperature
+    else:
+        with np.errstate(divide="ignore"):
+            log_boundary = np.log(z_boundary)
+    straight_to_sweep = factorization is None and (
+        bool(log_space)
+        or (
+            log_space is None
+            and z_boundary.ndim == 1
+            and method == "auto"
+            and lmdp.n_interior > ITERATIVE_THRESHOLD
+        )
+    )
+    if straight_to_sweep:
+        log_z = _log_sweep(lmdp, log_boundary)
+        return LMDPSolution(np.exp(log_z), log_z, "sweep", 1, True, lmdp.temperature)
     if factorization is None:
         factorization = factorize(lmdp, method=method)
-    elif factorization.lmdp is not lmdp:
-        raise ValueError("factorization was built for another LMDP")
     m = lmdp.exponentiated_interior_reward
     rhs = lmdp.interior_boundary @ z_boundary
     rhs = (m[:, None] * rhs) if rhs.ndim == 2 else m * rhs
@@ -224,23 +260,18 @@ def solve_desirability(
     z[lmdp.boundary_states] = z_boundary
     with np.errstate(divide="ignore"):
         log_z = np.log(z)
-    if boundary_desirability is None:
-        log_boundary = lmdp.state_reward[lmdp.boundary_states] / lmdp.temperature
-    else:
-        with np.errstate(divide="ignore"):
-            log_boundary = np.log(z_boundary)
-    underflow = z_boundary.ndim == 1 and (
-        _underflows(lmdp, z, z_boundary)
-        or bool(np.any(np.isfinite(log_boundary) & (z_boundary == 0)))
-    )
     if log_space is None:
-        log_space = underflow
-    if log_space:
-        if z_boundary.ndim != 1:
-            raise ValueError("log_space solves take one task (boundary_desirability of 1 dim)")
-        log_z = _log_sweep(lmdp, log_boundary)
-        z = np.exp(log_z)
-    return LMDPSolution(z, log_z, factorization.method, n_iter, converged, lmdp.temperature)
+        log_space = z_boundary.ndim == 1 and (
+            _underflows(lmdp, z, z_boundary)
+            or bool(np.any(np.isfinite(log_boundary) & (z_boundary == 0)))
+        )
+    if not log_space:
+        return LMDPSolution(z, log_z, factorization.method, n_iter, converged, lmdp.temperature)
+    # An LU solve is componentwise exact wherever it did not underflow (M-matrix LU with diagonal
+    # pivots: no cancellation), so it serves as the sweep's first round.
+    first_round = log_z if factorization.method == "lu" else None
+    log_z = _log_sweep(lmdp, log_boundary, first_round=first_round)
+    return LMDPSolution(np.exp(log_z), log_z, "sweep", n_iter, converged, lmdp.temperature)
 
 
 def _underflows(lmdp: LMDP, z: np.ndarray, z_boundary: np.ndarray) -> bool:
@@ -253,58 +284,239 @@ def _underflows(lmdp: LMDP, z: np.ndarray, z_boundary: np.ndarray) -> bool:
     return bool(np.log(positive.min()) - np.log(z_boundary.max()) < -_ACCEPT_BELOW_SCALE)
 
 
-def _log_sweep(lmdp: LMDP, log_boundary: np.ndarray) -> np.ndarray:
-    """Exact log-desirability by a sweep of rescaled solves, for one task.
+def _entry_positions(indptr: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions in CSR ``data``/``indices`` of the entries of ``rows``, and each one's row slot."""
+    starts = indptr[rows]
+    counts = indptr[rows + 1] - starts
+    slot = np.repeat(np.arange(rows.size), counts)
+    offsets = np.cumsum(counts) - counts
+    return np.repeat(starts - offsets, counts) + np.arange(slot.size), slot
 
-    Known states K start as the boundary. Each round solves the first-exit problem on the unknown
-    states U with K as absorbing states of known desirability (exact by the strong Markov property),
-    the known values divided by their largest value next to U. States whose rescaled desirability
-    is above exp(-450) are accurate in float64 (the paths through underflowed states carry less
-    than exp(-250) of their weight) and join K. Rounds repeat until U is empty.
+
+@dataclass
+class _SweepGraph:
+    """What the sweep needs from ``P``, built once: interior rows and the reverse hop graph.
+
+    ``reverse[j, i] = 1`` for each step i -> j of an interior state i (z_i depends on z_j);
+    ``reverse_position[e]`` is where entry e of ``rows`` (the CSR of P with boundary rows emptied
+    and zeros dropped) sits in ``reverse.data``, so that edges into a known state can be closed.
+    """
+
+    rows: sp.csr_array
+    reverse: sp.csr_array
+    reverse_position: np.ndarray
+    unknown_predecessors: np.ndarray  # per state: how many unknown states step into it
+
+    @classmethod
+    def build(cls, lmdp: LMDP) -> _SweepGraph:
+        P = lmdp.passive_dynamics
+        n = lmdp.n_states
+        is_interior = np.zeros(n, dtype=bool)
+        is_interior[lmdp.interior_states] = True
+        row_of = np.repeat(np.arange(n), np.diff(P.indptr))
+        keep = is_interior[row_of] & (P.data > 0)
+        src, dst, prob = row_of[keep], P.indices[keep].astype(np.int64), P.data[keep]
+        rows = sp.csr_array((prob, (src, dst)), shape=(n, n))
+        rows.sum_duplicates()
+        src = np.repeat(np.arange(n), np.diff(rows.indptr))
+        dst = rows.indices
+        order = np.lexsort((src, dst))
+        reverse_indptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=n))])
+        reverse = sp.csr_array(
+            (np.ones(src.size), src[order].astype(np.int32), reverse_indptr.astype(np.int32)),
+            shape=(n, n),
+        )
+        position = np.empty(src.size, dtype=np.int64)
+        position[order] = np.arange(src.size)
+        return cls(rows, reverse, position, np.bincount(dst, minlength=n))
+
+    def close(self, states: np.ndarray) -> None:
+        """Mark ``states`` known: no hop path may pass through them, predecessors updated."""
+        positions, _ = _entry_positions(self.rows.indptr, states)
+        self.reverse.data[self.reverse_position[positions]] = np.inf
+        np.subtract.at(self.unknown_predecessors, self.rows.indices[positions], 1)
+
+
+def _log_sweep(
+    lmdp: LMDP,
+    log_boundary: np.ndarray,
+    *,
+    first_round: np.ndarray | None = None,
+    initial_radius: int = SWEEP_INITIAL_RADIUS,
+    band: float = SWEEP_BAND,
+    margin: float = SWEEP_MARGIN,
+    record: list | None = None,
+) -> np.ndarray:
+    """Exact log-desirability by a sweep of rescaled, windowed solves, for one task.
+
+    Known states K start as the boundary (``log_boundary`` holds log z_B, so exits below
+    exp(-745) keep their value). Each round takes the frontier of K (known states that an unknown
+    state steps into), divides its desirabilities by their largest value exp(scale), and solves the
+    first-exit problem on the window W: the unknown states within ``radius`` hops of the frontier
+    (breadth-first over the reverse graph, through unknown states only). K is absorbing with its
+    known values (exact by the strong Markov property) and the unknown states beyond W are
+    absorbing with z = 0. The truncation lowers z in W by at most the largest z beyond W, which is
+    estimated from W's outer layer: ``z(j) <= z(i) / (m_i p(j|i))`` for each step i -> j leaving
+    W. States whose rescaled z is at least ``exp(margin)`` above that estimate, and at least
+    exp(-450) (so that float64 is exact there: the LU of the M-matrix does not cancel, and paths
+    through states that underflow in W carry less than exp(-250) of their weight), join K.
+
+    The radius adapts so that a window spans about ``band + margin`` nats of decay beyond the
+    frontier: windows are thin bands, and on a grid each LU has quasi-1-D fill. A window whose
+    outer layer is too close to the scale to accept a band of ``band / 2`` nats is detected a
+    posteriori; the radius is doubled and the round redone. Windows that hold fewer than
+    ``_SWEEP_MIN_WINDOW`` states grow towards a 450-nat band (fewer, still cheap, rounds). Hop
+    distances are graph distances, so long-range edges are handled as any other step.
+
+    ``first_round``: the log-desirability of an unscaled LU solve over all states (no truncation);
+    it replaces the first round when its acceptance level lies above exp(-700).
+    ``record``: if a list, one dict per round (radius, window, accepted, outer estimate, redone).
     """
     n = lmdp.n_states
     log_z = np.full(n, -np.inf)
     log_z[lmdp.boundary_states] = log_boundary
     known = np.zeros(n, dtype=bool)
     known[lmdp.boundary_states] = True
-    P = lmdp.passive_dynamics
+    if known.all():
+        return log_z
+    graph = _SweepGraph.build(lmdp)
+    indptr, indices, probs = graph.rows.indptr, graph.rows.indices, graph.rows.data
     scaled_reward = lmdp.state_reward / lmdp.temperature
-    while not known.all():
-        unknown = np.flatnonzero(~known)
-        rows = P[unknown]
-        R_uu = sp.csr_array(rows[:, unknown])
-        R_uk = sp.csr_array(rows[:, np.flatnonzero(known)])
-        known_log = log_z[known]
-        touched = np.asarray(R_uk.sum(axis=0)).ravel() > 0
-        candidates = known_log[touched & np.isfinite(known_log)]
-        if candidates.size == 0:
+    log_m = np.clip(scaled_reward, -700.0, 700.0)
+    local = np.full(n, -1, dtype=np.int64)
+    frontier = lmdp.boundary_states[graph.unknown_predecessors[lmdp.boundary_states] > 0]
+    radius = max(int(initial_radius), 1)
+    n_unknown = n - int(known.sum())
+    while n_unknown:
+        frontier_log = log_z[frontier]
+        finite = np.isfinite(frontier_log)
+        if not finite.any():
             break  # nothing desirable reachable from the rest: z = 0 there
-        scale = candidates.max()
-        m = np.exp(np.clip(scaled_reward[unknown], -700, 700))
-        shifted = np.where(touched & np.isfinite(known_log), known_log - scale, -np.inf)
-        rhs = m * (R_uk @ np.exp(shifted))
-        system = sp.csc_array(sp.eye_array(unknown.size, format="csc") - sp.diags_array(m) @ R_uu)
-        lu = spla.splu(
-            system,
-            permc_spec="MMD_AT_PLUS_A",
-            diag_pivot_thresh=0.0,
-            options={"SymmetricMode": True},
-        )
-        z_rel = np.maximum(lu.solve(rhs), 0.0)
-        with np.errstate(divide="ignore"):
-            log_rel = np.log(z_rel)
-        accept = log_rel >= -_ACCEPT_BELOW_SCALE
+        scale = float(frontier_log[finite].max())
+        if first_round is not None and scale - _ACCEPT_BELOW_SCALE >= LOG_TINY:
+            window = np.flatnonzero(~known)
+            log_rel = first_round[window] - scale
+            outer = -np.inf
+            first_round = None
+        else:
+            first_round = None
+            seeds = frontier[frontier_log >= scale + LOG_UNDERFLOW]
+            limit = np.inf if radius >= n else float(radius)
+            distance = csgraph.dijkstra(
+                graph.reverse, directed=True, indices=seeds, limit=limit, min_only=True
+            )
+            window = np.flatnonzero(np.isfinite(distance) & ~known)
+            log_rel, outer = _window_round(
+                window, indptr, indices, probs, known, local, log_z, log_m, scale
+            )
+            if limit == np.inf:
+                # Unbounded: the states left out reach the known set only through frontier
+                # states below exp(scale - 745), which the right-hand side drops as 0 anyway.
+                outer = -np.inf
+        threshold = max(outer + margin, -_ACCEPT_BELOW_SCALE)
+        accept = log_rel >= threshold
+        band_reached = -threshold
+        if np.isfinite(outer) and band_reached < band / 2 and window.size < n_unknown:
+            if record is not None:
+                record.append(_round_record(radius, window, accept, outer, scale, redone=True))
+            radius *= 2  # window too small to certify a useful band: enlarge, redo
+            continue
         if not accept.any():
-            accept = log_rel >= log_rel.max() - 1e-9 if np.isfinite(log_rel.max()) else accept
-            if not accept.any():
+            if np.isfinite(outer):
+                radius *= 2
+                continue
+            peak = log_rel.max()
+            if not np.isfinite(peak):
                 break
-        if accept.all():
-            log_z[unknown] = log_rel + scale
-            known[unknown] = True
-            break
-        log_z[unknown[accept]] = log_rel[accept] + scale
-        known[unknown[accept]] = True
+            accept = log_rel >= peak - 1e-9  # the best-connected states, exact (no truncation)
+        if record is not None:
+            record.append(_round_record(radius, window, accept, outer, scale, redone=False))
+        accepted = window[accept]
+        log_z[accepted] = log_rel[accept] + scale
+        known[accepted] = True
+        n_unknown -= accepted.size
+        graph.close(accepted)
+        candidates = np.concatenate([frontier, accepted])
+        frontier = candidates[graph.unknown_predecessors[candidates] > 0]
+        radius = _next_radius(radius, outer, band, margin, window.size)
     return log_z
+
+
+def _window_round(
+    window: np.ndarray,
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    probs: np.ndarray,
+    known: np.ndarray,
+    local: np.ndarray,
+    log_z: np.ndarray,
+    log_m: np.ndarray,
+    scale: float,
+) -> tuple[np.ndarray, float]:
+    """One rescaled solve on ``window``: log(z / exp(scale)) there, and the outer-layer estimate.
+
+    The estimate is the largest ``log z(i) - log(m_i p(j|i))`` over steps i -> j leaving the
+    window to unknown states (``-inf`` when there are none), relative to the scale.
+    """
+    size = window.size
+    local[window] = np.arange(size)
+    positions, slot = _entry_positions(indptr, window)
+    target = indices[positions]
+    p = probs[positions]
+    target_local = local[target]
+    local[window] = -1
+    inside = target_local >= 0
+    to_known = known[target]
+    beyond = ~inside & ~to_known
+    m = np.exp(log_m[window])
+    system = sp.csc_array(
+        (
+            np.concatenate([np.ones(size), -m[slot[inside]] * p[inside]]),
+            (
+                np.concatenate([np.arange(size), slot[inside]]),
+                np.concatenate([np.arange(size), target_local[inside]]),
+            ),
+        ),
+        shape=(size, size),
+    )
+    drive = np.exp(log_z[target[to_known]] - scale) * p[to_known]
+    rhs = m * np.bincount(slot[to_known], weights=drive, minlength=size)
+    lu = spla.splu(
+        system,
+        permc_spec="MMD_AT_PLUS_A",
+        diag_pivot_thresh=0.0,
+        options={"SymmetricMode": True},
+    )
+    with np.errstate(divide="ignore"):
+        log_rel = np.log(np.maximum(lu.solve(rhs), 0.0))
+        if beyond.any():
+            edge_slot = slot[beyond]
+            outer = float(np.max(log_rel[edge_slot] - log_m[window[edge_slot]] - np.log(p[beyond])))
+        else:
+            outer = -np.inf
+    return log_rel, outer
+
+
+def _next_radius(radius: int, outer: float, band: float, margin: float, window_size: int) -> int:
+    """Hop radius for the next round from the decay seen at the outer layer of this one."""
+    if not np.isfinite(outer) or outer >= 0:
+        return radius
+    per_hop = -outer / radius
+    target = (band + margin) / per_hop
+    if window_size < _SWEEP_MIN_WINDOW:
+        target = max(target, min(2 * radius, (_ACCEPT_BELOW_SCALE + margin) / per_hop))
+    return int(np.clip(np.ceil(target), max(radius // 2, 1), 4 * radius))
+
+
+def _round_record(radius, window, accept, outer, scale, *, redone: bool) -> dict:
+    return {
+        "radius": radius,
+        "window": int(window.size),
+        "accepted": int(np.count_nonzero(accept)),
+        "outer": outer,
+        "scale": scale,
+        "redone": redone,
+    }
 
 
 def power_iteration(
@@ -329,7 +541,8 @@ def power_iteration(
     z_interior = np.zeros_like(drive)
     converged = False
     n_iter = 0
-    for n_iter in range(1, max_iter + 1):
+    while n_iter < max_iter:
+        n_iter += 1
         updated = A @ z_interior + drive
         change = np.abs(updated - z_interior)
         scale = np.maximum(np.abs(updated), 1e-300)
@@ -369,9 +582,9 @@ def optimal_policy(lmdp: LMDP, log_desirability: np.ndarray) -> sp.csr_array:
         log_desirability: log z of shape (n_states,), e.g. ``solution.log_desirability``.
 
     Returns:
-        CSR array of shape (n_states, n_states). Row s of an interior state is a*(.|s), with support
-        inside that of p(.|s); where no desirable state is reachable (G[z](s) = 0) the row falls back
-        to p(.|s). Boundary rows are self-loops (absorbing).
+        CSR array of shape (n_states, n_states). Row s of an interior state is a*(.|s), with
+        support inside that of p(.|s); where no desirable state is reachable (G[z](s) = 0) the row
+        falls back to p(.|s). Boundary rows are self-loops (absorbing).
     """
     log_z = np.asarray(log_desirability, dtype=np.float64)
     if log_z.shape != (lmdp.n_states,):

@@ -43,6 +43,29 @@ __all__ = ["Experience", "LibraryView", "SharedTaskLibrary", "SCHEMA_VERSION"]
 
 SCHEMA_VERSION = 1
 _MAGIC = b"MLMDPLIB"
+# File: magic (8 bytes) | SHA-256 of the rest (32) | header length (8) | JSON header | npz payload
+_REQUIRED_KEYS = frozenset(
+    {
+        "schema_version",
+        "config",
+        "n_states",
+        "passive_sha256",
+        "agents",
+        "n_modelled",
+        "subtask_counts",
+        "genesis_counter",
+        "creators",
+        "users",
+        "step",
+        "last_rebuild",
+        "last_nmf",
+        "nmf_wait",
+        "last_higher",
+        "version",
+        "factor_layers",
+        "model_layers",
+    }
+)
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -84,6 +107,7 @@ class LibraryView:
     neighbour_actions: tuple[np.ndarray, ...]
     shared_counts: np.ndarray
     n_states: int = field(default=0)
+    base_stamp: tuple = ()  # (step of the last rebuild of layer 0, states it modelled)
 
     @property
     def n_layers(self) -> int:
@@ -198,6 +222,8 @@ class SharedTaskLibrary:
         self.version = 0
         self._view: LibraryView | None = None
         self._layers: tuple[LayerModel, ...] = ()
+        self._local0: np.ndarray | None = None
+        self._buffer_at_build: np.ndarray | None = None
         self._subtask_basis = None
 
     def join(self, agent: str) -> None:
@@ -220,9 +246,7 @@ class SharedTaskLibrary:
         return self._view
 
     def _make_view(self) -> LibraryView:
-        local = np.full(self.n_states, -1, dtype=np.int64)
-        if self._layers:
-            local[self._layers[0].states] = np.arange(self._layers[0].n_interior)
+        local = self._local0 if self._local0 is not None else np.full(self.n_states, -1)
         factors = tuple(f for f in self._factors[: max(0, len(self._layers))] if f is not None)
         factors = factors[: len(self._layers)]
         membership = tuple(_frozen(row_normalised(f.subtask_factor)) for f in factors)
@@ -335,11 +359,13 @@ class SharedTaskLibrary:
         self._shared_counts[target] += 1.0
         if self._buffer is not None:
             self._buffer.append(target)
-        view = self._view
-        if view is not None and view.membership and view.local_index[target] >= 0:
-            row = view.membership[0][view.local_index[target]]
-            if row.size and row.max() > 0:
-                self._users[int(np.argmax(row))].add(agent)
+        factors = self._factors[0]
+        if factors is not None and factors.n_subtasks and self._local0 is not None:
+            local = self._local0[target]
+            if 0 <= local < factors.subtask_factor.shape[0]:
+                row = factors.subtask_factor[local]
+                if row.max() > 0:
+                    self._users[int(np.argmax(row))].add(agent)
         return changed
 
     def _count_new(self, layer: int, agent: str) -> None:
@@ -390,10 +416,8 @@ class SharedTaskLibrary:
                 break
             buffer_states = None
             if layer == 0 and self._buffer is not None:
-                local = np.full(self.n_states, -1, dtype=np.int64)
-                local[model.states] = np.arange(model.n_interior)
-                idx = local[np.fromiter(self._buffer, dtype=np.int64)]
-                buffer_states = idx[idx >= 0]
+                self._buffer_at_build = np.fromiter(self._buffer, dtype=np.int64)
+                buffer_states = self._buffer_local(model, self._buffer_at_build)
             layers.append(
                 build_higher_layer(
                     model,
@@ -404,10 +428,23 @@ class SharedTaskLibrary:
                 )
             )
         self._layers = tuple(layers)
+        self._set_local_index()
         self._last_higher = self._step
         if cfg.hierarchy == "mixture" and self._factors[0] is not None and self._layers:
             if self._factors[0].n_subtasks:
                 self._subtask_basis = _frozen(subtask_basis(self._layers[0], self._factors[0], cfg))
+
+    def _buffer_local(self, model: LayerModel, buffer: np.ndarray) -> np.ndarray:
+        local = np.full(self.n_states, -1, dtype=np.int64)
+        local[model.states] = np.arange(model.n_interior)
+        idx = local[buffer]
+        return idx[idx >= 0]
+
+    def _set_local_index(self) -> None:
+        local = np.full(self.n_states, -1, dtype=np.int64)
+        if self._layers:
+            local[self._layers[0].states] = np.arange(self._layers[0].n_interior)
+        self._local0 = _frozen(local)
 
     # ----------------------------------------------------------------- persistence
     def _state_arrays(self) -> dict[str, np.ndarray]:
@@ -415,6 +452,11 @@ class SharedTaskLibrary:
             "seen": np.array(self._seen, dtype=np.int64),
             "shared_counts": self._shared_counts,
             "buffer": np.fromiter(self._buffer or (), dtype=np.int64),
+            "buffer_at_build": (
+                self._buffer_at_build
+                if self._buffer_at_build is not None
+                else np.zeros(0, dtype=np.int64)
+            ),
         }
         for layer, factors in enumerate(self._factors):
             if factors is not None:
@@ -442,23 +484,24 @@ class SharedTaskLibrary:
             "version": self.version,
             "factor_layers": [i for i, f in enumerate(self._factors) if f is not None],
             "model_layers": len(self._layers),
+            "has_buffer_at_build": self._buffer_at_build is not None,
         }
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the library atomically (temporary file in the same folder, fsync, rename).
 
-        The file holds a magic tag, a JSON header (schema version, config, counters, SHA-256 of
-        the array payload) and an ``.npz`` payload. Pending records must be committed first.
+        The file holds a magic tag, a SHA-256 of everything after it, a JSON header (schema
+        version, config, counters) and an ``.npz`` payload. Pending records must be committed
+        first.
         """
         if self._pending:
             raise ValueError("commit() the pending records before save()")
         buffer = io.BytesIO()
         np.savez(buffer, **self._state_arrays())
         payload = buffer.getvalue()
-        header = self._header()
-        header["payload_sha256"] = hashlib.sha256(payload).hexdigest()
-        header_bytes = json.dumps(header, sort_keys=True).encode()
-        blob = _MAGIC + len(header_bytes).to_bytes(8, "little") + header_bytes + payload
+        header_bytes = json.dumps(self._header(), sort_keys=True).encode()
+        body = len(header_bytes).to_bytes(8, "little") + header_bytes + payload
+        blob = _MAGIC + hashlib.sha256(body).digest() + body
         path = os.fspath(path)
         folder = os.path.dirname(os.path.abspath(path))
         fd, tmp = tempfile.mkstemp(prefix=".library-", suffix=".tmp", dir=folder)
@@ -495,25 +538,32 @@ class SharedTaskLibrary:
         """
         with open(path, "rb") as handle:
             blob = handle.read()
-        if len(blob) < len(_MAGIC) + 8 or not blob.startswith(_MAGIC):
-            raise ValueError(f"{os.fspath(path)!r} is not a mlmdp-marl library file")
-        size = int.from_bytes(blob[len(_MAGIC) : len(_MAGIC) + 8], "little")
-        start = len(_MAGIC) + 8
-        if start + size > len(blob):
-            raise ValueError(f"{os.fspath(path)!r} is truncated (header incomplete)")
+        name = repr(os.fspath(path))
+        digest_end = len(_MAGIC) + 32
+        if len(blob) < digest_end + 8 or not blob.startswith(_MAGIC):
+            raise ValueError(f"{name} is not a mlmdp-marl library file")
+        body = blob[digest_end:]
+        if hashlib.sha256(body).digest() != blob[len(_MAGIC) : digest_end]:
+            raise ValueError(f"{name} is truncated or corrupted (checksum mismatch)")
+        size = int.from_bytes(body[:8], "little")
+        if 8 + size > len(body):
+            raise ValueError(f"{name} is truncated (header incomplete)")
         try:
-            header = json.loads(blob[start : start + size])
+            header = json.loads(body[8 : 8 + size])
         except (UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise ValueError(f"{os.fspath(path)!r} has a corrupted header") from error
+            raise ValueError(f"{name} has a corrupted header") from error
+        if not isinstance(header, dict) or not _REQUIRED_KEYS <= set(header):
+            raise ValueError(f"{name} has a malformed header (not a library header)")
         if header.get("schema_version") != SCHEMA_VERSION:
             raise ValueError(
                 f"library schema version {header.get('schema_version')!r} is not supported "
                 f"(expected {SCHEMA_VERSION})"
             )
-        payload = blob[start + size :]
-        if hashlib.sha256(payload).hexdigest() != header.get("payload_sha256"):
-            raise ValueError(f"{os.fspath(path)!r} is truncated or corrupted (checksum mismatch)")
-        saved_config = OnlineConfig.from_dict(header["config"])
+        payload = body[8 + size :]
+        try:
+            saved_config = OnlineConfig.from_dict(header["config"])
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{name} holds an invalid config: {error}") from error
         if config is not None and config != saved_config:
             raise ValueError(
                 f"config does not match the saved library: saved {saved_config}, given {config}"
@@ -521,8 +571,11 @@ class SharedTaskLibrary:
         library = cls(passive_dynamics, move_table, saved_config, agents=header["agents"])
         if _sha256_csr(library._passive) != header["passive_sha256"]:
             raise ValueError("the saved library was grown on another environment's dynamics")
-        arrays = np.load(io.BytesIO(payload), allow_pickle=False)
-        library._restore(header, arrays)
+        try:
+            arrays = np.load(io.BytesIO(payload), allow_pickle=False)
+            library._restore(header, arrays)
+        except (KeyError, TypeError, AttributeError, IndexError, OSError) as error:
+            raise ValueError(f"{name} has a malformed library payload: {error!r}") from error
         return library
 
     def _restore(self, header: dict, arrays) -> None:
@@ -532,6 +585,8 @@ class SharedTaskLibrary:
         self._shared_counts = np.array(arrays["shared_counts"], dtype=np.float64)
         if self._buffer is not None:
             self._buffer.extend(int(s) for s in arrays["buffer"])
+            if header.get("has_buffer_at_build"):
+                self._buffer_at_build = np.array(arrays["buffer_at_build"], dtype=np.int64)
         self._subtask_counts = list(header["subtask_counts"])
         self._genesis_counter = list(header["genesis_counter"])
         self._creators = [list(c) for c in header["creators"]]
@@ -564,11 +619,8 @@ class SharedTaskLibrary:
         for layer in range(n_layers - 1):
             factors = self._factors[layer]
             buffer_states = None
-            if layer == 0 and self._buffer is not None:
-                local = np.full(self.n_states, -1, dtype=np.int64)
-                local[base.states] = np.arange(base.n_interior)
-                idx = local[np.fromiter(self._buffer, dtype=np.int64)]
-                buffer_states = idx[idx >= 0]
+            if layer == 0 and self._buffer is not None and self._buffer_at_build is not None:
+                buffer_states = self._buffer_local(base, self._buffer_at_build)
             layers.append(
                 build_higher_layer(
                     layers[layer],
@@ -579,6 +631,7 @@ class SharedTaskLibrary:
                 )
             )
         self._layers = tuple(layers)
+        self._set_local_index()
         if cfg.hierarchy == "mixture" and self._factors[0] is not None:
             if self._factors[0].n_subtasks:
                 self._subtask_basis = _frozen(subtask_basis(base, self._factors[0], cfg))

@@ -37,6 +37,7 @@ from mlmdp_marl import (
     sample_next_state,
     solve_desirability,
 )
+from mlmdp_marl.solve import SWEEP_BAND, SWEEP_MARGIN, _log_sweep
 
 PROPERTY = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -198,10 +199,16 @@ def test_iterative_agrees_with_lu_on_a_2000_state_grid():
     side = 45  # 2025 states, one goal in a corner: z spans 20 orders of magnitude
     lmdp = grid_lmdp(side, side, [side * side - 1], reward=-0.1)
     lu = solve_desirability(lmdp, method="lu")
-    iterative = solve_desirability(lmdp, method="iterative")
-    assert iterative.method == "iterative" and iterative.converged and iterative.n_iter > 1
     z = lu.desirability
-    assert z.min() < 1e-15
+    assert lu.method == "lu" and z.min() < 1e-15
+    # the plain BiCGSTAB solve is normwise accurate: relative accuracy only near max z
+    plain = solve_desirability(lmdp, method="iterative", log_space=False)
+    assert plain.method == "iterative" and plain.converged and plain.n_iter > 1
+    near_max = z > 1e-6 * z.max()
+    np.testing.assert_allclose(plain.desirability[near_max], z[near_max], rtol=1e-7, atol=0)
+    # by default its zeros are detected as underflow and the exact sweep takes over
+    iterative = solve_desirability(lmdp, method="iterative")
+    assert iterative.method == "sweep" and iterative.converged and iterative.n_iter > 1
     keep = z > 1e-100
     np.testing.assert_allclose(iterative.desirability[keep], z[keep], rtol=1e-8, atol=0)
     factorization = factorize(lmdp, method="iterative")
@@ -548,3 +555,75 @@ def test_nothing_desirable_anywhere():
     np.testing.assert_array_equal(solution.log_desirability, -np.inf)
     policy = optimal_policy(lmdp, solution.log_desirability)
     np.testing.assert_array_equal(policy.toarray()[:5], lmdp.passive_dynamics.toarray()[:5])
+
+
+# --------------------------------------------------------------------------------------------
+# The windowed log sweep
+# --------------------------------------------------------------------------------------------
+
+
+def _log_bellman_residual(lmdp: LMDP, log_z: np.ndarray) -> float:
+    """max |log z_i - r_i/lambda - logsumexp_j(log p(j|i) + log z_j)| over interior states."""
+    rows = sp.csr_array(lmdp.passive_dynamics[lmdp.interior_states])
+    logits = np.log(rows.data) + log_z[rows.indices]
+    starts = rows.indptr[:-1]
+    peak = np.maximum.reduceat(logits, starts)
+    counts = np.diff(rows.indptr)
+    total = np.add.reduceat(np.exp(logits - np.repeat(peak, counts)), starts)
+    reward = np.asarray(lmdp.state_reward)[lmdp.interior_states] / lmdp.temperature
+    return float(np.max(np.abs(log_z[lmdp.interior_states] - reward - peak - np.log(total))))
+
+
+def _sweep(lmdp: LMDP, **options) -> np.ndarray:
+    log_boundary = np.asarray(lmdp.state_reward)[lmdp.boundary_states] / lmdp.temperature
+    return _log_sweep(lmdp, log_boundary, **options)
+
+
+def test_windowed_sweep_on_a_grid_where_z_underflows():
+    side = 150
+    lmdp = grid_lmdp(side, side, [0], reward=-2.0)
+    record: list = []
+    log_z = _sweep(lmdp, initial_radius=8, record=record)
+    assert np.all(np.isfinite(log_z)) and log_z.min() < -745  # z underflows float64
+    windows = [r["window"] for r in record if not r["redone"]]
+    assert len(windows) > 2 and max(windows) < 0.75 * lmdp.n_interior  # no window is the grid
+    unwindowed = _sweep(lmdp, initial_radius=lmdp.n_states)  # one window: every unknown state
+    np.testing.assert_allclose(log_z, unwindowed, rtol=0, atol=1e-11)
+    assert _log_bellman_residual(lmdp, log_z) < 1e-11
+    default = solve_desirability(lmdp)
+    assert default.method == "sweep"
+    np.testing.assert_allclose(default.log_desirability, log_z, rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_windowed_sweep_on_a_chain_with_long_range_jumps(seed):
+    rng = np.random.default_rng(seed)
+    lmdp = random_chain(2000, rng, n_boundary=2, long_range_edges=20, reward_range=(-6.0, -2.0))
+    log_z = _sweep(lmdp, initial_radius=2)
+    assert np.all(np.isfinite(log_z)) and log_z.min() < -745
+    unwindowed = _sweep(lmdp, initial_radius=lmdp.n_states)
+    np.testing.assert_allclose(log_z, unwindowed, rtol=0, atol=1e-11)
+    assert _log_bellman_residual(lmdp, log_z) < 1e-11
+
+
+def test_too_small_a_window_is_detected_and_enlarged():
+    n = 3000
+    lmdp = lazy_corridor(n, reward=-0.1)
+    record: list = []
+    log_z = _sweep(lmdp, initial_radius=1, record=record)
+    redone = [r for r in record if r["redone"]]
+    assert redone and redone[0]["radius"] == 1
+    radii = [r["radius"] for r in record[: len(redone) + 1]]
+    assert radii == [2**k for k in range(len(redone) + 1)]  # doubled until the band is certified
+    assert all(r["accepted"] == 0 or r["outer"] + SWEEP_MARGIN > -SWEEP_BAND / 2 for r in redone)
+    np.testing.assert_allclose(log_z, corridor_log_desirability(n), rtol=0, atol=1e-11)
+
+
+def test_explicit_log_space_goes_straight_to_the_sweep():
+    n = 2000
+    lmdp = lazy_corridor(n, reward=-0.1)
+    solution = solve_desirability(lmdp, log_space=True)
+    assert solution.method == "sweep"
+    np.testing.assert_allclose(
+        solution.log_desirability, corridor_log_desirability(n), rtol=0, atol=1e-11
+    )

@@ -72,7 +72,7 @@ class HierarchicalForager:
         self._hl_desirability: np.ndarray | None = None
         self.activations = 0
         self._stale = False
-        self._base = None
+        self._base_stamp: tuple | None = None
         self._base_age = 0
         self._dense: np.ndarray | None = None
 
@@ -80,6 +80,11 @@ class HierarchicalForager:
     def act(self, observation: object, view: object) -> int:
         """Sample a next state from the composite policy at ``observation``; return its action."""
         state = self._state(observation, "observation")
+        if not hasattr(view, "neighbours") or not hasattr(view, "version"):
+            raise TypeError(
+                f"view must be a library view (SharedTaskLibrary.view()); got "
+                f"{type(view).__name__} for {self.agent_id}"
+            )
         self._refresh(view)
         if self._stale:
             self._desirability = layer_desirability(view.layers[0], self._weights)
@@ -155,8 +160,10 @@ class HierarchicalForager:
             return
         cfg = view.config
         base = view.layers[0]
-        if base is not self._base:
-            self._base, self._base_age, self._dense = base, 0, None
+        if view.base_stamp != self._base_stamp or (
+            self._dense is not None and self._dense.shape[0] != base.n_interior
+        ):
+            self._base_stamp, self._base_age, self._dense = view.base_stamp, 0, None
         if (
             self._dense is None
             and base.n_interior <= DENSE_LIMIT

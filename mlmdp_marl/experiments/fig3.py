@@ -52,6 +52,9 @@ def corridor_run(
         higher_interval=10,
         passive_weight=weights[0] / max(weights[0] + weights[1], 1e-12),
         novelty_sharpness=1.0,
+        state_reward=-0.1,  # the spec's corridor settings (F.8), not the rooms-tuned defaults
+        instruction_sharpness=10.0,
+        higher_novelty_sharpness=10.0,
     )
     library = SharedTaskLibrary.from_env(env, config)
     agent = "forager_0"

@@ -31,9 +31,22 @@ from mlmdp_marl.online import OnlineConfig
 
 __all__ = ["CONDITIONS", "add_arguments", "fig4_job", "plot_results", "run"]
 
-TUNED_HIERARCHY = {"passive_weight": 0.0}
-TUNED_EXPLORE = {"passive_weight": 0.0, "novelty_sharpness": 100.0}
-MIXTURE = {"hierarchy": "mixture", "higher_reward": "accumulated", "novelty_sharpness": 3.0}
+# Tuned on env seeds 100-102 (docs/RESULTS.md, "Tuning"); OnlineConfig's defaults are the first.
+TUNED_HIERARCHY = {
+    "state_reward": -1.0,
+    "passive_weight": 0.0,
+    "instruction_sharpness": 20.0,
+    "higher_novelty_sharpness": 30.0,
+}
+TUNED_EXPLORE = {"state_reward": -0.3, "passive_weight": 0.0, "novelty_sharpness": 100.0}
+# The paper's Eq. 2 at the spec's F.8 defaults (alpha = 1/3 each, beta_f = 1, r_i = -0.1, E16).
+MIXTURE = {
+    "hierarchy": "mixture",
+    "higher_reward": "accumulated",
+    "novelty_sharpness": 1.0,
+    "state_reward": -0.1,
+    "instruction_scale": 10.0,
+}
 
 CONDITIONS: dict[str, dict[str, Any]] = {
     "hier-weights": {"kind": "online", "config": TUNED_HIERARCHY},
