@@ -1,8 +1,13 @@
-"""Tuning loop: one forager on the rooms task with an OnlineConfig given as JSON.
+"""Tuning loop: one forager on the rooms task, an OnlineConfig given as JSON (docs/RESULTS.md).
 
-Usage: python docs/scripts/tune_one_forager.py CONFIG_JSON CONDITION STEPS SEEDS [N_ROOMS]
-e.g.   python docs/scripts/tune_one_forager.py '{"passive_weight": 0.0}' online 50000 100,101,102
+Usage::
+
+    python docs/scripts/tune_one_forager.py '{"passive_weight": 0.0}' online 50000 100,101,102
+
+Prints mean +- s.e.m. goals over the seeds, the states seen, and the step the map was complete.
 """
+
+from __future__ import annotations
 
 import json
 import sys
@@ -16,51 +21,52 @@ from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
 
-def run(cfg, cond, seed, steps, n_rooms=20):
+def run(config: OnlineConfig, condition: str, seed: int, steps: int, n_rooms: int = 20):
     env = rooms_foraging_v0.parallel_env(n_rooms=n_rooms, n_agents=1, max_cycles=steps)
-    lib = SharedTaskLibrary.from_env(env, cfg)
-    ag = HierarchicalForager(
-        "forager_0", env.unwrapped.layout.n_states, condition=cond, rng=seed + 1000
-    )
-    obs, info = env.reset(seed=seed)
-    goals = 0
-    t = time.time()
-    first_full = None
+    library = SharedTaskLibrary.from_env(env, config)
+    n_states = env.unwrapped.layout.n_states
+    agent = HierarchicalForager("forager_0", n_states, condition=condition, rng=seed + 1000)
+    observations, _ = env.reset(seed=seed)
+    goals, complete, started = 0, None, time.time()
     for step in range(steps):
-        v = lib.view()
-        a = ag.act(obs["forager_0"], v)
-        obs2, r, te, tr, inf = env.step({"forager_0": a})
-        goals += r["forager_0"]
-        lib.record(
-            "forager_0", ag.observe(obs["forager_0"], a, r["forager_0"], obs2["forager_0"], v)
+        view = library.view()
+        action = agent.act(observations["forager_0"], view)
+        nxt, rewards, _, _, _ = env.step({"forager_0": action})
+        goals += rewards["forager_0"]
+        experience = agent.observe(
+            observations["forager_0"], action, rewards["forager_0"], nxt["forager_0"], view
         )
-        lib.commit()
-        obs = obs2
-        if first_full is None and lib.n_seen == env.unwrapped.layout.n_states:
-            first_full = step
-    return goals, lib.n_seen, first_full, time.time() - t
+        library.record("forager_0", experience)
+        library.commit()
+        observations = nxt
+        if complete is None and library.n_seen == n_states:
+            complete = step
+    return goals, library.n_seen, complete, time.time() - started
+
+
+def main() -> None:
+    settings, condition, steps = json.loads(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+    seeds = [int(x) for x in sys.argv[4].split(",")]
+    n_rooms = int(sys.argv[5]) if len(sys.argv) > 5 else 20
+    config = OnlineConfig(**settings)
+    results = [run(config, condition, seed, steps, n_rooms) for seed in seeds]
+    goals = np.array([r[0] for r in results])
+    sem = goals.std(ddof=1) / np.sqrt(goals.size) if goals.size > 1 else 0.0
+    print(
+        sys.argv[1],
+        condition,
+        "goals",
+        round(goals.mean(), 1),
+        "+-",
+        round(sem, 1),
+        "seen",
+        [r[1] for r in results],
+        "full@",
+        [r[2] for r in results],
+        "t",
+        round(float(np.mean([r[3] for r in results])), 1),
+    )
 
 
 if __name__ == "__main__":
-    kw = json.loads(sys.argv[1])
-    cond = sys.argv[2]
-    steps = int(sys.argv[3])
-    seeds = [int(x) for x in sys.argv[4].split(",")]
-    n_rooms = int(sys.argv[5]) if len(sys.argv) > 5 else 20
-    cfg = OnlineConfig(**kw)
-    res = [run(cfg, cond, s, steps, n_rooms) for s in seeds]
-    g = np.array([r[0] for r in res])
-    print(
-        sys.argv[1],
-        cond,
-        "goals",
-        g.mean().round(1),
-        "+-",
-        (g.std(ddof=1) / np.sqrt(len(g))).round(1) if len(g) > 1 else 0,
-        "seen",
-        [r[1] for r in res],
-        "full@",
-        [r[2] for r in res],
-        "t",
-        round(np.mean([r[3] for r in res]), 1),
-    )
+    main()
