@@ -34,7 +34,7 @@ __all__ = [
     "instruction",
 ]
 
-DEFAULT_INSTRUCTION_SCALE = 30.0  # spec D.4 proposes 10; 30 measured better (RESULTS_hierarchy)
+DEFAULT_INSTRUCTION_SCALE = 30.0  # spec D.4 proposes 10; 30 measured better (benchmarks/RESULTS.md)
 
 
 def instruction(

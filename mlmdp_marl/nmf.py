@@ -59,7 +59,7 @@ class NMFOptions:
         init: "columns" (seeded farthest-point choice of k columns of Z as the start of D, the
             default), "random" (D, W ~ U(0.1, 1.1) scaled to the mean of Z) or "nndsvda"
             (scikit-learn's deterministic SVD-based start; sklearn only, one run).
-            Measured on the 20-room corridor (benchmarks/RESULTS_hierarchy.md): "nndsvda" and
+            Measured on the 20-room corridor (benchmarks/RESULTS.md): "nndsvda" and
             "random" stop in local optima where one factor spans two distant rooms; "columns"
             finds one factor per room.
         n_restarts: seeded starts (>= 1); the run with the lowest divergence is kept. Ignored for
