@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=None, help="steps per run (1000)")
     parser.add_argument("--states", type=int, default=200, help="corridor length (200)")
     parser.add_argument("--forms", default="mixture,weights", help="hierarchy forms to run")
+    parser.add_argument("--conditions", default="passive,explore,hier,online",
+                        help="comma-separated subset of passive, explore, hier, online")
 
 
 def corridor_run(
@@ -50,7 +52,9 @@ def corridor_run(
         nmf_interval=10,
         nmf_interval_max=10,
         higher_interval=10,
-        passive_weight=weights[0] / max(weights[0] + weights[1], 1e-12),
+        # weights form: a passive share of 1/2 for every condition but passive, matched with
+        # explore's (1/2, 1/2, 0); the rest is the composed (exploration x hierarchy) task
+        passive_weight=1.0 if condition == "passive" else 0.5,
         novelty_sharpness=1.0,
         state_reward=-0.1,  # the spec's corridor settings (F.8), not the rooms-tuned defaults
         instruction_sharpness=10.0,
@@ -111,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     forms = [f.strip() for f in args.forms.split(",") if f.strip()]
     conditions = {}
     for form in forms:
-        for condition in ("passive", "explore", "hier", "online"):
+        for condition in [c.strip() for c in args.conditions.split(",") if c.strip()]:
             if condition == "passive" and form != forms[0]:
                 continue
             conditions[f"{condition}-{form}"] = {"condition": condition, "form": form}
