@@ -509,9 +509,18 @@ def refine_factors(target: np.ndarray, factors: FactorPair, n_iterations: int) -
     if D.shape[1] == 0:
         return FactorPair(D, W)
     Z = np.maximum(target, 0.0)
+    ratio = np.empty(Z.shape)  # C order like D @ W: one buffer reused in place, bit-identical
     for _ in range(n_iterations):
-        ratio = Z / np.maximum(D @ W, _FLOOR)
-        W *= (D.T @ ratio) / np.maximum(D.sum(axis=0)[:, None], _FLOOR)
-        ratio = Z / np.maximum(D @ W, _FLOOR)
-        D *= (ratio @ W.T) / np.maximum(W.sum(axis=1)[None, :], _FLOOR)
+        np.matmul(D, W, out=ratio)
+        np.maximum(ratio, _FLOOR, out=ratio)
+        np.divide(Z, ratio, out=ratio)
+        step = D.T @ ratio
+        step /= np.maximum(D.sum(axis=0)[:, None], _FLOOR)
+        W *= step
+        np.matmul(D, W, out=ratio)
+        np.maximum(ratio, _FLOOR, out=ratio)
+        np.divide(Z, ratio, out=ratio)
+        step = ratio @ W.T
+        step /= np.maximum(W.sum(axis=1)[None, :], _FLOOR)
+        D *= step
     return FactorPair(D, W)

@@ -1,0 +1,73 @@
+"""Summarise `mlmdp-marl forage` result folders: goals per forager at checkpoints, paired
+shared / independent (or shared / newcomer-fresh) ratios, and library coverage steps.
+
+Usage: ``python docs/scripts/summarise_sharing.py RESULTS_DIR [RESULTS_DIR ...]``
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from mlmdp_marl.experiments.results import read_results
+from mlmdp_marl.experiments.stats import paired_comparison, summarise
+
+
+def describe(folder: str) -> None:
+    rows, manifest = read_results(folder)
+    config = manifest["config"]
+    conditions = sorted({r["condition"] for r in rows if r["condition"] != "sweeper"})
+    shared = next(c for c in conditions if c.endswith("-shared"))
+    baseline = next((c for c in conditions if c != shared), None)
+    newcomer = config.get("newcomer_at")
+    print(
+        f"== {folder}: K = {config['n_agents']}, goal mode {config['goal_mode']}, count scope "
+        f"{config['config']['count_scope']}, {config['steps']} steps, "
+        f"{len({r['seed'] for r in rows})} seeds"
+    )
+    if newcomer:
+        marks = [newcomer + 1000, newcomer + 5000]
+        rows = [r for r in rows if r["joined_at"] == newcomer]
+        print(f"   newcomer joining at step {newcomer}; goals since joining")
+    else:
+        marks = [c for c in (1000, 5000, 10_000, 25_000, 50_000) if c <= config["steps"]]
+    for mark in marks:
+        chosen = [r for r in rows if r["checkpoint"] == mark]
+        summary = {
+            s["condition"]: s
+            for s in summarise(chosen, by=["condition"], value="goals", unit="seed")
+        }
+        line = f"   step {mark:>6}: " + ", ".join(
+            f"{c} {summary[c]['mean']:.1f} +- {summary[c]['sem']:.1f}"
+            for c in conditions
+            if c in summary
+        )
+        if baseline:
+            c = paired_comparison(chosen, value="goals", baseline=baseline, treatment=shared)
+            line += (
+                f"; paired {shared}/{baseline} x{c.ratio_of_means:.2f} "
+                f"({c.mean_difference:+.1f} +- {c.sem_difference:.1f}, "
+                f"Wilcoxon p {c.wilcoxon_pvalue:.2g})"
+            )
+        print(line)
+    last = max(r["checkpoint"] for r in rows)
+    for condition in conditions:
+        final = [r for r in rows if r["condition"] == condition and r["checkpoint"] == last]
+        coverage = [r["coverage_step"] for r in final if r["coverage_step"] is not None]
+        borrowed = np.mean([r["subtasks_borrowed"] for r in final])
+        created = np.mean([r["subtasks_created"] for r in final])
+        text = (
+            f"{np.mean(coverage):.0f} +- {np.std(coverage, ddof=1) / np.sqrt(len(coverage)):.0f}"
+            if len(coverage) > 1
+            else "-"
+        )
+        print(
+            f"   {condition}: library covers the map at step {text}; subtasks created "
+            f"{created:.1f}, borrowed {borrowed:.1f} per forager"
+        )
+
+
+if __name__ == "__main__":
+    for folder in sys.argv[1:]:
+        describe(folder)
