@@ -158,3 +158,22 @@ def test_online_config_round_trips_through_a_dict():
     assert OnlineConfig.from_dict(config.to_dict()) == config
     with pytest.raises(ValueError, match="unknown OnlineConfig fields"):
         OnlineConfig.from_dict({"bogus": 1})
+
+
+@pytest.mark.slow
+def test_full_size_hierarchy_beats_matched_exploration_on_every_seed():
+    """Fig. 4's central comparison at full size on three seeds (about two minutes)."""
+    params = {"steps": 50_000, "n_rooms": 20, "layout": None}
+    from mlmdp_marl.experiments.fig4 import TUNED_HIERARCHY
+
+    specs = [
+        RunSpec("fig4", name, seed, {**params, "kind": kind, "config": TUNED_HIERARCHY})
+        for seed in (7, 8, 9)
+        for name, kind in (("hier-weights", "online"), ("explore-matched", "explore"))
+    ]
+    results = run_sweep(fig4_job, specs, backend="process", jobs=2, progress=False)
+    goals = {(s.condition, s.seed): r[-1]["goals"] for s, r in zip(specs, results, strict=True)}
+    for seed in (7, 8, 9):
+        # measured on the reported seeds: 269 +- 8 against 40 +- 2 (docs/RESULTS.md)
+        assert goals[("hier-weights", seed)] > 2 * goals[("explore-matched", seed)]
+        assert goals[("hier-weights", seed)] > 150
