@@ -34,7 +34,6 @@ CASES = {
 RTOL = 1e-10
 
 
-
 def _matrix(path: Path) -> np.ndarray:
     return np.loadtxt(path, delimiter=",", ndmin=2)
 

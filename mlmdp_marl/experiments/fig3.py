@@ -29,8 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=None, help="steps per run (1000)")
     parser.add_argument("--states", type=int, default=200, help="corridor length (200)")
     parser.add_argument("--forms", default="mixture,weights", help="hierarchy forms to run")
-    parser.add_argument("--conditions", default="passive,explore,hier,online",
-                        help="comma-separated subset of passive, explore, hier, online")
+    parser.add_argument(
+        "--conditions",
+        default="passive,explore,hier,online",
+        help="comma-separated subset of passive, explore, hier, online",
+    )
 
 
 def corridor_run(
