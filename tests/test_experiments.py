@@ -162,7 +162,7 @@ def test_online_config_round_trips_through_a_dict():
 
 @pytest.mark.slow
 def test_full_size_hierarchy_beats_matched_exploration_on_every_seed():
-    """Fig. 4's central comparison at full size on three seeds (about two minutes)."""
+    """Fig. 4's central comparison at full size on three seeds (about 30 s on 2 idle cores)."""
     params = {"steps": 50_000, "n_rooms": 20, "layout": None}
     from mlmdp_marl.experiments.fig4 import TUNED_HIERARCHY
 
