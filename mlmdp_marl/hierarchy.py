@@ -40,6 +40,7 @@ from mlmdp_marl.nmf import (
     full_basis_block,
     subtask_access,
 )
+from mlmdp_marl.readonly import read_only
 from mlmdp_marl.solve import policy_row
 
 __all__ = [
@@ -56,11 +57,6 @@ __all__ = [
 
 HIGHER_REWARD_CLIP = (-50.0, 0.0)
 _HIGHER_REWARDS = ("expected", "constant")
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
 
 
 def _passive_lu(matrix: sp.csr_array) -> object:
@@ -284,7 +280,7 @@ def augment_layer(
         )
     basis = solve_task_basis(augmented)
     return HierarchyLayer(
-        layer, lmdp, _frozen(access), augmented, basis, _frozen(subtasks), subtask_factors
+        layer, lmdp, read_only(access), augmented, basis, read_only(subtasks), subtask_factors
     )
 
 
@@ -325,10 +321,10 @@ def first_exit_flows(layer: HierarchyLayer) -> FirstExitFlows:
     to_subtask = visits @ R_IT
     to_boundary = np.asarray((R_IB.T @ visits.T).T)
     return FirstExitFlows(
-        _frozen(to_subtask),
-        _frozen(to_boundary),
-        _frozen(R_IT.sum(axis=0)),
-        _frozen(visits),
+        read_only(to_subtask),
+        read_only(to_boundary),
+        read_only(R_IT.sum(axis=0)),
+        read_only(visits),
     )
 
 

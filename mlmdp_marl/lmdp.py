@@ -19,21 +19,11 @@ from mlmdp_marl._validation import (
     as_index_array,
     as_positive_float,
 )
+from mlmdp_marl.readonly import read_only, read_only_csr
 
 __all__ = ["LMDP", "ROW_SUM_TOLERANCE", "row_normalise"]
 
 ROW_SUM_TOLERANCE = 1e-9
-
-
-def _freeze(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
-
-
-def _freeze_csr(matrix: sp.csr_array) -> sp.csr_array:
-    for part in (matrix.data, matrix.indices, matrix.indptr):
-        part.flags.writeable = False
-    return matrix
 
 
 def row_normalise(matrix: sp.csr_array) -> sp.csr_array:
@@ -121,10 +111,10 @@ class LMDP:
                 f"{sums[bad]:.12g}"
             )
         _check_reaches_boundary(matrix, boundary, interior)
-        object.__setattr__(self, "passive_dynamics", _freeze_csr(matrix))
-        object.__setattr__(self, "state_reward", _freeze(reward))
-        object.__setattr__(self, "boundary_states", _freeze(boundary))
-        object.__setattr__(self, "interior_states", _freeze(interior))
+        object.__setattr__(self, "passive_dynamics", read_only_csr(matrix))
+        object.__setattr__(self, "state_reward", read_only(reward))
+        object.__setattr__(self, "boundary_states", read_only(boundary))
+        object.__setattr__(self, "interior_states", read_only(interior))
         object.__setattr__(self, "temperature", temperature)
 
     @property
@@ -143,25 +133,25 @@ class LMDP:
     def interior_interior(self) -> sp.csr_array:
         """R_II: passive mass between interior states, shape (n_interior, n_interior)."""
         rows = self.passive_dynamics[self.interior_states]
-        return _freeze_csr(sp.csr_array(rows[:, self.interior_states]))
+        return read_only_csr(sp.csr_array(rows[:, self.interior_states]))
 
     @cached_property
     def interior_boundary(self) -> sp.csr_array:
         """R_IB: passive mass from interior into boundary states, shape (n_interior, n_boundary)."""
         rows = self.passive_dynamics[self.interior_states]
-        return _freeze_csr(sp.csr_array(rows[:, self.boundary_states]))
+        return read_only_csr(sp.csr_array(rows[:, self.boundary_states]))
 
     @cached_property
     def exponentiated_interior_reward(self) -> np.ndarray:
         """m_i = exp(r_i / lambda) at interior states, shape (n_interior,) (spec M_i)."""
         scaled = np.clip(self.state_reward[self.interior_states] / self.temperature, -700, 700)
-        return _freeze(np.exp(scaled))
+        return read_only(np.exp(scaled))
 
     @cached_property
     def boundary_desirability(self) -> np.ndarray:
         """q_b = exp(r_b / lambda) at boundary states, shape (n_boundary,)."""
         scaled = self.state_reward[self.boundary_states] / self.temperature
-        return _freeze(np.exp(np.clip(scaled, -np.inf, 700)))
+        return read_only(np.exp(np.clip(scaled, -np.inf, 700)))
 
     def with_boundary_reward(self, boundary_reward: np.ndarray) -> LMDP:
         """A new LMDP with the same dynamics and interior rewards but other exit rewards."""

@@ -35,6 +35,7 @@ from mlmdp_marl.hierarchy import (
     first_exit_flows,
 )
 from mlmdp_marl.lmdp import LMDP
+from mlmdp_marl.readonly import read_only
 
 __all__ = [
     "MATLAB_INSTRUCTION_SCALE",
@@ -50,11 +51,6 @@ __all__ = [
 MATLAB_INSTRUCTION_SCALE = 100.0
 ABSORBING_CHARACTERS = frozenset("$0123456789")
 MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,9 +134,9 @@ def matlab_grid_lmdp(
     return MatlabGrid(
         lmdp,
         lines,
-        _frozen(np.array([square_id[cell] for cell in free], dtype=np.int64)),
-        _frozen(np.array([square_id[cell] for cell in copies], dtype=np.int64)),
-        _frozen(np.array(subtasks, dtype=np.int64)),
+        read_only(np.array([square_id[cell] for cell in free], dtype=np.int64)),
+        read_only(np.array([square_id[cell] for cell in copies], dtype=np.int64)),
+        read_only(np.array(subtasks, dtype=np.int64)),
         n_rows * n_cols,
     )
 

@@ -20,6 +20,7 @@ from scipy.special import logsumexp
 
 from mlmdp_marl._validation import as_nonnegative_array, as_positive_float
 from mlmdp_marl.lmdp import LMDP
+from mlmdp_marl.readonly import read_only
 from mlmdp_marl.solve import Factorization, factorize, solve_desirability
 
 __all__ = [
@@ -32,11 +33,6 @@ __all__ = [
     "solve_full_basis",
     "solve_task_basis",
 ]
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,9 +100,9 @@ def solve_task_basis(
     solution = solve_desirability(lmdp, Q, factorization=factorization or factorize(lmdp))
     return TaskBasis(
         lmdp,
-        _frozen(Q),
-        _frozen(solution.desirability),
-        _frozen(solution.log_desirability),
+        read_only(Q),
+        read_only(solution.desirability),
+        read_only(solution.log_desirability),
     )
 
 
@@ -193,4 +189,4 @@ def solve_full_basis(lmdp: LMDP, *, boundary_mass: float = 0.05) -> tuple[TaskBa
     augmented, copies = full_basis_lmdp(lmdp, boundary_mass=boundary_mass)
     basis = solve_task_basis(augmented)
     copy_task_index = np.searchsorted(augmented.boundary_states, copies)
-    return basis, _frozen(copy_task_index)
+    return basis, read_only(copy_task_index)

@@ -26,6 +26,7 @@ import scipy.sparse as sp
 from mlmdp_marl._validation import as_nonnegative_array
 from mlmdp_marl.lmdp import LMDP
 from mlmdp_marl.multitask import solve_full_basis, solve_task_basis
+from mlmdp_marl.readonly import read_only
 
 __all__ = [
     "NMFOptions",
@@ -42,11 +43,6 @@ __all__ = [
 _FLOOR = 1e-300
 _SOLVERS = ("sklearn", "numpy")
 _INITS = ("columns", "random", "nndsvda")
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True)
@@ -368,8 +364,8 @@ def discover_subtasks(
     centroid = (np.arange(D.shape[0]) @ D) / np.maximum(mass, _FLOOR)
     order = np.argsort(centroid, kind="stable")
     return SubtaskFactors(
-        _frozen(np.ascontiguousarray(D[:, order])),
-        _frozen(np.ascontiguousarray(W[order])),
+        read_only(np.ascontiguousarray(D[:, order])),
+        read_only(np.ascontiguousarray(W[order])),
         float(divergence),
         int(n_iter),
         options.solver,

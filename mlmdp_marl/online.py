@@ -22,6 +22,9 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from mlmdp_marl.nmf import kl_divergence
+from mlmdp_marl.readonly import read_only, read_only_csr
+
 __all__ = [
     "FactorPair",
     "LayerModel",
@@ -221,18 +224,12 @@ class FactorPair:
 
     def __post_init__(self) -> None:
         for name in ("subtask_factor", "mixing_factor"):
-            array = np.array(getattr(self, name), dtype=np.float64)
-            array.flags.writeable = False
+            array = read_only(np.array(getattr(self, name), dtype=np.float64))
             object.__setattr__(self, name, array)
 
     @property
     def n_subtasks(self) -> int:
         return int(self.subtask_factor.shape[1])
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -270,7 +267,7 @@ class LayerModel:
     def dense_basis(self) -> np.ndarray:
         """Z_copies as a dense read-only (n, n) array, computed once per model and shared."""
         if "dense" not in self._cache:
-            self._cache["dense"] = _frozen(dense_copy_basis(self))
+            self._cache["dense"] = read_only(dense_copy_basis(self))
         return self._cache["dense"]
 
 
@@ -290,9 +287,7 @@ def _layer_from_dynamics(
     copy_rhs = np.diag(scaled * eps) if not sp.issparse(dynamics) else None
     frontier_rhs = scaled * frontier_mass * config.frontier_optimism
     if sp.issparse(dynamics):
-        dynamics = sp.csr_array(dynamics)
-        for part in (dynamics.data, dynamics.indices, dynamics.indptr):
-            part.flags.writeable = False
+        dynamics = read_only_csr(sp.csr_array(dynamics))
         system = sp.csc_array(sp.eye_array(n, format="csc") - sp.diags_array(scaled) @ dynamics)
         lu = spla.splu(
             system,
@@ -303,19 +298,19 @@ def _layer_from_dynamics(
         copy_basis = None  # the base layer keeps only its factorisation (see layer_desirability)
         frontier = lu.solve(frontier_rhs)
     else:
-        dynamics = _frozen(np.array(dynamics, dtype=np.float64))
+        dynamics = read_only(np.array(dynamics, dtype=np.float64))
         system = np.eye(n) - scaled[:, None] * dynamics
         lu = scipy.linalg.lu_factor(system)
         copy_basis = scipy.linalg.lu_solve(lu, copy_rhs)
         frontier = scipy.linalg.lu_solve(lu, frontier_rhs)
     return LayerModel(
         layer,
-        _frozen(np.asarray(states, dtype=np.int64)),
+        read_only(np.asarray(states, dtype=np.int64)),
         dynamics,
-        _frozen(np.asarray(frontier_mass, dtype=np.float64)),
-        _frozen(m),
-        None if copy_basis is None else _frozen(np.maximum(copy_basis, 0.0)),
-        _frozen(np.maximum(frontier, 0.0)),
+        read_only(np.asarray(frontier_mass, dtype=np.float64)),
+        read_only(m),
+        None if copy_basis is None else read_only(np.maximum(copy_basis, 0.0)),
+        read_only(np.maximum(frontier, 0.0)),
         lu,
         config.boundary_mass,
     )
@@ -485,15 +480,6 @@ def grow_factors(factors: FactorPair | None, n_states: int, n_subtasks: int) -> 
         D = np.hstack([D, np.tile(D.mean(axis=1, keepdims=True), (1, extra))])
         W = np.vstack([W, np.tile(W.mean(axis=0), (extra, 1))])
     return FactorPair(D, W)
-
-
-def kl_divergence(target: np.ndarray, D: np.ndarray, W: np.ndarray) -> float:
-    """Generalised KL divergence D_KL(Z || D W) (E20)."""
-    approx = np.maximum(D @ W, _FLOOR)
-    Z = np.maximum(target, 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        terms = np.where(Z > 0, Z * np.log(Z / approx), 0.0)
-    return float(np.sum(terms - Z + approx))
 
 
 def refine_factors(target: np.ndarray, factors: FactorPair, n_iterations: int) -> FactorPair:

@@ -38,6 +38,7 @@ from mlmdp_marl.online import (
     subtask_basis,
 )
 from mlmdp_marl.policies import column_normalised, row_normalised
+from mlmdp_marl.readonly import read_only
 
 __all__ = ["Experience", "LibraryView", "SharedTaskLibrary", "SCHEMA_VERSION"]
 
@@ -66,11 +67,6 @@ _REQUIRED_KEYS = frozenset(
         "model_layers",
     }
 )
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,8 +166,8 @@ class SharedTaskLibrary:
         for s in range(n):
             a, b = P.indptr[s], P.indptr[s + 1]
             targets = P.indices[a:b]
-            neighbours.append(_frozen(targets.astype(np.int64)))
-            probs.append(_frozen(P.data[a:b].copy()))
+            neighbours.append(read_only(targets.astype(np.int64)))
+            probs.append(read_only(P.data[a:b].copy()))
             act = np.array(
                 [
                     int(np.flatnonzero(moves[s] == t)[0]) if np.any(moves[s] == t) else -1
@@ -180,7 +176,7 @@ class SharedTaskLibrary:
             )
             if np.any(act < 0):
                 raise ValueError(f"state {s}: a passive next state is reached by no action")
-            actions.append(_frozen(act))
+            actions.append(read_only(act))
         self._neighbours = tuple(neighbours)
         self._neighbour_probs = tuple(probs)
         self._neighbour_actions = tuple(actions)
@@ -249,9 +245,9 @@ class SharedTaskLibrary:
         local = self._local0 if self._local0 is not None else np.full(self.n_states, -1)
         factors = tuple(f for f in self._factors[: max(0, len(self._layers))] if f is not None)
         factors = factors[: len(self._layers)]
-        membership = tuple(_frozen(row_normalised(f.subtask_factor)) for f in factors)
-        occupancy = tuple(_frozen(column_normalised(f.subtask_factor)) for f in factors)
-        access = tuple(_frozen(access_matrix(f, self.config)) for f in factors)
+        membership = tuple(read_only(row_normalised(f.subtask_factor)) for f in factors)
+        occupancy = tuple(read_only(column_normalised(f.subtask_factor)) for f in factors)
+        access = tuple(read_only(access_matrix(f, self.config)) for f in factors)
         counts = self._shared_counts.view()
         counts.flags.writeable = False
         return LibraryView(
@@ -263,7 +259,7 @@ class SharedTaskLibrary:
             occupancy,
             access,
             self._subtask_basis,
-            _frozen(local),
+            read_only(local),
             self._neighbours,
             self._neighbour_probs,
             self._neighbour_actions,
@@ -277,7 +273,7 @@ class SharedTaskLibrary:
 
     @property
     def seen_states(self) -> np.ndarray:
-        return _frozen(np.array(self._seen, dtype=np.int64))
+        return read_only(np.array(self._seen, dtype=np.int64))
 
     def n_subtasks(self, layer: int = 0) -> int:
         """Subtasks born at ``layer`` so far."""
@@ -400,39 +396,44 @@ class SharedTaskLibrary:
         self._nmf_wait = min(2 * self._nmf_wait, self.config.nmf_interval_max)
         self._build_higher(layers[:1])
 
-    def _build_higher(self, layers: list[LayerModel]) -> None:
-        """Grow factors to the current sizes and (re)build every layer above the given ones."""
+    def _build_higher(self, layers: list[LayerModel], *, saved_layers: int | None = None) -> None:
+        """Grow factors to the current sizes and (re)build every layer above the given ones.
+
+        With ``saved_layers`` (on load) the stack is rebuilt exactly as the last build made it:
+        the factors as saved (not grown), the buffer as it was then, ``saved_layers`` layers.
+        """
         cfg = self.config
+        restoring = saved_layers is not None
         for layer in range(cfg.n_layers - 1):
-            if layer >= len(layers):
+            if layer >= len(layers) or (restoring and len(layers) >= saved_layers):
                 break
             model = layers[layer]
-            n_sub = self._subtask_counts[layer]
-            factors = grow_factors(self._factors[layer], model.n_interior, n_sub)
-            if factors.subtask_factor.shape[0] > model.n_interior:  # never shrinks
-                raise RuntimeError("factor rows exceed the layer's states")
-            self._factors[layer] = factors
-            if n_sub < 1:
-                break
+            if restoring:
+                factors = self._factors[layer]
+                n_sub = factors.n_subtasks
+            else:
+                n_sub = self._subtask_counts[layer]
+                factors = grow_factors(self._factors[layer], model.n_interior, n_sub)
+                self._factors[layer] = factors
+                if n_sub < 1:
+                    break
             buffer_states = None
             if layer == 0 and self._buffer is not None:
-                self._buffer_at_build = np.fromiter(self._buffer, dtype=np.int64)
-                buffer_states = self._buffer_local(model, self._buffer_at_build)
+                if not restoring:
+                    self._buffer_at_build = np.fromiter(self._buffer, dtype=np.int64)
+                if self._buffer_at_build is not None:
+                    buffer_states = self._buffer_local(model, self._buffer_at_build)
             layers.append(
                 build_higher_layer(
-                    model,
-                    factors,
-                    cfg,
-                    subtask_ids=np.arange(n_sub),
-                    buffer_states=buffer_states,
+                    model, factors, cfg, subtask_ids=np.arange(n_sub), buffer_states=buffer_states
                 )
             )
         self._layers = tuple(layers)
         self._set_local_index()
         self._last_higher = self._step
-        if cfg.hierarchy == "mixture" and self._factors[0] is not None and self._layers:
-            if self._factors[0].n_subtasks:
-                self._subtask_basis = _frozen(subtask_basis(self._layers[0], self._factors[0], cfg))
+        base_factors = self._factors[0]
+        if cfg.hierarchy == "mixture" and base_factors is not None and base_factors.n_subtasks:
+            self._subtask_basis = read_only(subtask_basis(self._layers[0], base_factors, cfg))
 
     def _buffer_local(self, model: LayerModel, buffer: np.ndarray) -> np.ndarray:
         local = np.full(self.n_states, -1, dtype=np.int64)
@@ -444,7 +445,7 @@ class SharedTaskLibrary:
         local = np.full(self.n_states, -1, dtype=np.int64)
         if self._layers:
             local[self._layers[0].states] = np.arange(self._layers[0].n_interior)
-        self._local0 = _frozen(local)
+        self._local0 = read_only(local)
 
     # ----------------------------------------------------------------- persistence
     def _state_arrays(self) -> dict[str, np.ndarray]:
@@ -606,35 +607,9 @@ class SharedTaskLibrary:
                 np.array(self._seen[: self._n_modelled], dtype=np.int64),
                 self.config,
             )
-            saved_counts = list(self._subtask_counts)
-            # Rebuild exactly as the last build saw it: factors are already at their sizes.
-            self._build_higher_restore(base, header["model_layers"])
-            self._subtask_counts = saved_counts
+            self._build_higher([base], saved_layers=header["model_layers"])
         self._last_higher = header["last_higher"]
         self.version = header["version"]
-
-    def _build_higher_restore(self, base: LayerModel, n_layers: int) -> None:
-        layers = [base]
-        cfg = self.config
-        for layer in range(n_layers - 1):
-            factors = self._factors[layer]
-            buffer_states = None
-            if layer == 0 and self._buffer is not None and self._buffer_at_build is not None:
-                buffer_states = self._buffer_local(base, self._buffer_at_build)
-            layers.append(
-                build_higher_layer(
-                    layers[layer],
-                    factors,
-                    cfg,
-                    subtask_ids=np.arange(factors.n_subtasks),
-                    buffer_states=buffer_states,
-                )
-            )
-        self._layers = tuple(layers)
-        self._set_local_index()
-        if cfg.hierarchy == "mixture" and self._factors[0] is not None:
-            if self._factors[0].n_subtasks:
-                self._subtask_basis = _frozen(subtask_basis(base, self._factors[0], cfg))
 
     def __repr__(self) -> str:
         layers = [(m.n_interior, self.n_subtasks(i)) for i, m in enumerate(self._layers)]
