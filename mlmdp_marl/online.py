@@ -57,7 +57,8 @@ class OnlineConfig:
     """Settings of the online hierarchy and of the foragers that use it (spec F.8, I.4).
 
     The defaults are the weights-form settings tuned on env seeds 100-102 of the 20-room task
-    (docs/RESULTS.md): r_i = -1, alpha_p = 0, kappa = 20, beta_h = 30, c_h = 0.5, beta_f = 3.
+    (docs/RESULTS.md; two rounds): r_i = -1, alpha_p = 0, kappa = 20, beta_h = 300, c_h = 3,
+    beta_f = 3.
     The spec's proposals (r_i = -0.1, alpha_p = 1/8, kappa = 10, beta_h = 10) reach about half
     the goals; :data:`SPEC_DEFAULTS` holds them.
 
@@ -98,9 +99,9 @@ class OnlineConfig:
     genesis_factors: tuple[int, ...] = (25, 5)
     hierarchy: str = "weights"
     higher_reward: str = "constant"
-    higher_cost: float = 0.5
+    higher_cost: float = 3.0
     novelty_sharpness: float = 3.0
-    higher_novelty_sharpness: float = 30.0
+    higher_novelty_sharpness: float = 300.0
     instruction_sharpness: float = 20.0
     passive_weight: float = 0.0
     mixture_weights: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)

@@ -5,7 +5,8 @@ reported seeds come from ``SeedSequence(--seed)`` and never include them):
 
 ================  ==========================================================================
 hier-weights      the online hierarchy composing the lower task's weights (spec I.4), tuned
-hier-weights-strong  the same with a stronger room layer (second tuning round: c_h 3, beta_h 300)
+                  (OnlineConfig's defaults)
+hier-weights-first  the same with the first tuning round's weaker room layer (c_h 0.5, beta_h 30)
 hier-mixture      the paper's Eq. 2 mixture with activation and instruction (E17, E23)
 explore-matched   exploration only, with hier-weights' exploration settings (the ablation)
 explore-tuned     exploration only, tuned on its own
@@ -37,10 +38,12 @@ TUNED_HIERARCHY = {
     "state_reward": -1.0,
     "passive_weight": 0.0,
     "instruction_sharpness": 20.0,
-    "higher_novelty_sharpness": 30.0,
+    "higher_cost": 3.0,
+    "higher_novelty_sharpness": 300.0,
 }
-# A second tuning round (same seeds 100-102): a stronger room layer (c_h 3, beta_h 300).
-TUNED_HIERARCHY_STRONG = {**TUNED_HIERARCHY, "higher_cost": 3.0, "higher_novelty_sharpness": 300.0}
+# The first tuning round's weaker room layer (c_h 0.5, beta_h 30), kept as an ablation; the
+# second round (same seeds) chose c_h 3, beta_h 300, now also OnlineConfig's defaults.
+TUNED_HIERARCHY_FIRST = {**TUNED_HIERARCHY, "higher_cost": 0.5, "higher_novelty_sharpness": 30.0}
 TUNED_EXPLORE = {"state_reward": -0.3, "passive_weight": 0.0, "novelty_sharpness": 100.0}
 # The paper's Eq. 2 at the spec's F.8 defaults (alpha = 1/3 each, beta_f = 1, r_i = -0.1, E16).
 MIXTURE = {
@@ -53,7 +56,7 @@ MIXTURE = {
 
 CONDITIONS: dict[str, dict[str, Any]] = {
     "hier-weights": {"kind": "online", "config": TUNED_HIERARCHY},
-    "hier-weights-strong": {"kind": "online", "config": TUNED_HIERARCHY_STRONG},
+    "hier-weights-first": {"kind": "online", "config": TUNED_HIERARCHY_FIRST},
     "hier-mixture": {"kind": "online", "config": MIXTURE},
     "explore-matched": {"kind": "explore", "config": TUNED_HIERARCHY},
     "explore-tuned": {"kind": "explore", "config": TUNED_EXPLORE},
