@@ -114,8 +114,16 @@ def run(args: argparse.Namespace) -> int:
     conditions = {name: CONDITIONS[name] for name in chosen}
     params = {"steps": steps, "n_rooms": args.rooms, "layout": args.layout}
     specs = make_specs("fig4", conditions, spawn_seeds(args.seed, runs), params=params)
+    resolved = {  # every setting, so that the manifest outlives a change of defaults
+        name: OnlineConfig(**c["config"]).to_dict()
+        for name, c in conditions.items()
+        if c["kind"] in ("online", "explore", "hier", "passive")
+    }
     rows, manifest = record_sweep(
-        args, fig4_job, specs, config={"params": params, "conditions": conditions}
+        args,
+        fig4_job,
+        specs,
+        config={"params": params, "conditions": conditions, "resolved_configs": resolved},
     )
     paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
     print(summary_table(rows))
