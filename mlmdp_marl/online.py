@@ -15,12 +15,14 @@ Fine-tuning (F.4): warm-started KL multiplicative updates (E21) of ``Z_copies ~ 
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from mlmdp_marl.nmf import kl_divergence
 from mlmdp_marl.readonly import read_only, read_only_csr
@@ -32,6 +34,8 @@ __all__ = [
     "SPEC_DEFAULTS",
     "build_base_layer",
     "build_higher_layer",
+    "CopyTarget",
+    "copy_basis_target",
     "dense_copy_basis",
     "layer_desirability",
     "grow_factors",
@@ -41,6 +45,8 @@ __all__ = [
 ]
 
 _FLOOR = 1e-300
+_BLOCK_ENTRIES = 1 << 21  # float64 entries of one temporary block (16 MiB) in the sparse NMF
+_ROW_BLOCK = 64  # most rows of one block of the sampled product D W
 
 
 def _is_whole(value: object) -> bool:
@@ -87,6 +93,13 @@ class OnlineConfig:
             interval doubles after every refinement up to ``nmf_interval_max`` (spec I.2.6).
         nmf_interval_max: the longest interval between refinements.
         nmf_iterations: KL multiplicative updates per refinement (n_mu).
+        nmf_threshold: the NMF target is Z_copies with every entry below this fraction of its
+            column's peak dropped (the basis decays by orders of magnitude per room), so it is
+            sparse with a bounded number of entries per column (:func:`copy_basis_target`).
+        nmf_tolerance: on a target and factor shape unchanged since the last refinement, the
+            KL updates stop once one lowers the divergence by no more than this fraction; a
+            layer whose last update gained no more than that is not refined again until its
+            data change (after a change every ``nmf_iterations`` update runs).
         higher_interval: a forager's steps between recomputations of its composed task (T_hl).
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
         count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
@@ -112,6 +125,8 @@ class OnlineConfig:
     nmf_interval: int = 50
     nmf_interval_max: int = 2000
     nmf_iterations: int = 20
+    nmf_threshold: float = 1e-8
+    nmf_tolerance: float = 1e-4
     higher_interval: int = 10
     buffer_size: int | None = None
     count_scope: str = "agent"
@@ -170,6 +185,14 @@ class OnlineConfig:
             )
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")
+        for name in ("nmf_threshold", "nmf_tolerance"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.number))
+                or not 0 <= value < 1
+            ):
+                raise ValueError(f"{name} must lie in [0, 1); got {value!r}")
         if not np.isfinite(self.refresh_growth) or self.refresh_growth < 0:
             raise ValueError(f"refresh_growth must be finite and >= 0; got {self.refresh_growth!r}")
         for name in (
@@ -483,31 +506,243 @@ def grow_factors(factors: FactorPair | None, n_states: int, n_subtasks: int) -> 
     return FactorPair(D, W)
 
 
-def refine_factors(target: np.ndarray, factors: FactorPair, n_iterations: int) -> FactorPair:
+@dataclass(frozen=True, eq=False)
+class CopyTarget:
+    """A sparse non-negative NMF target ``Z`` (n, m), stored for fast KL updates.
+
+    Rows and columns are stored permuted by ``row_order`` / ``col_order`` (a bandwidth-reducing
+    order for square targets), so that every block of ``_ROW_BLOCK`` consecutive stored rows
+    touches a narrow range of stored columns: the product ``D W`` at the stored entries is then a
+    few small dense products (``blocks``), O(n k span) flops and O(nnz) gathers, never (n, m).
+
+    Attributes:
+        shape: (n, m) of the target.
+        row_order, col_order: stored row r is target row ``row_order[r]`` (columns alike).
+        indptr, indices, data: the permuted target in CSR form (sorted indices, data > 0).
+        blocks: per row block ``(r0, r1, lo, hi, c0, c1, flat)``: stored rows r0..r1-1 hold
+            entries lo..hi-1, all in stored columns c0..c1-1; ``flat`` indexes them in the
+            (r1 - r0, c1 - c0) dense block.
+        digest: SHA-256 of the target (shape, order, CSR arrays), to tell whether it changed.
+    """
+
+    shape: tuple[int, int]
+    row_order: np.ndarray
+    col_order: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    data: np.ndarray
+    blocks: tuple
+    digest: str
+
+    @property
+    def nnz(self) -> int:
+        return int(self.data.size)
+
+    def to_csr(self) -> sp.csr_array:
+        """The target in its own row and column order (for tests and diagnostics)."""
+        stored = sp.csr_array((self.data, self.indices, self.indptr), shape=self.shape)
+        rows = np.empty_like(self.row_order)
+        rows[self.row_order] = np.arange(rows.size)
+        cols = np.empty_like(self.col_order)
+        cols[self.col_order] = np.arange(cols.size)
+        out = sp.csr_array(stored[rows][:, cols])
+        out.sort_indices()
+        return out
+
+    def nbytes(self) -> int:
+        arrays = [self.row_order, self.col_order, self.indptr, self.indices, self.data]
+        arrays += [block[-1] for block in self.blocks]
+        return int(sum(a.nbytes for a in arrays))
+
+
+def make_target(target: object, threshold: float = 0.0) -> CopyTarget:
+    """A :class:`CopyTarget` from a dense array or sparse matrix (entries <= 0 dropped).
+
+    With ``threshold`` > 0, entries below ``threshold`` times their column's peak are dropped too.
+    """
+    if isinstance(target, CopyTarget):
+        return target
+    if sp.issparse(target):
+        csc = sp.csc_array(target, dtype=np.float64)
+        csc.sum_duplicates()
+        csc.sort_indices()
+        n, m = csc.shape
+        data = np.maximum(csc.data, 0.0)
+        cols = np.repeat(np.arange(m), np.diff(csc.indptr))
+        peak = np.zeros(m)
+        np.maximum.at(peak, cols, data)
+        keep = (data > 0) & (data >= threshold * peak[cols])
+        kept = sp.csc_array((data[keep], (csc.indices[keep], cols[keep])), shape=(n, m))
+        return _target_from_csc(kept)
+    Z = np.asarray(target, dtype=np.float64)
+    if Z.ndim != 2:
+        raise ValueError(f"target must be 2-D; got shape {Z.shape}")
+    return _target_from_csc(_thresholded_columns(Z, threshold))
+
+
+def _thresholded_columns(block: np.ndarray, threshold: float) -> sp.csc_array:
+    """CSC of ``max(block, 0)`` keeping entries > 0 and >= threshold x their column's peak."""
+    block = np.maximum(block, 0.0)
+    peak = block.max(axis=0) if block.shape[0] else np.zeros(block.shape[1])
+    keep = (block > 0) & (block >= threshold * peak)
+    cols, rows = np.nonzero(keep.T)
+    indptr = np.zeros(block.shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols, minlength=block.shape[1]), out=indptr[1:])
+    return sp.csc_array((block[rows, cols], rows, indptr), shape=block.shape)
+
+
+def copy_basis_target(model: LayerModel, threshold: float) -> CopyTarget:
+    """Z_copies of ``model`` with entries below ``threshold`` x their column's peak dropped.
+
+    Never forms the dense (n, n) basis: at the base layer the columns are solved from the stored
+    factorisation in blocks of at most ``_BLOCK_ENTRIES`` entries and thresholded block by
+    block, so memory is O(nnz) plus one block. Cached on the model (a model never changes).
+    """
+    key = ("target", float(threshold))
+    if key not in model._cache:
+        n = model.n_interior
+        if model.copy_basis is not None:
+            model._cache[key] = make_target(model.copy_basis, threshold)
+            return model._cache[key]
+        eps = model.boundary_mass
+        scale = model.exponentiated_reward * (eps / (1.0 + eps))
+        width = max(1, min(n, _BLOCK_ENTRIES // max(n, 1)))
+        pieces = []
+        for start in range(0, n, width):
+            stop = min(n, start + width)
+            rhs = np.zeros((n, stop - start))
+            rhs[np.arange(start, stop), np.arange(stop - start)] = scale[start:stop]
+            pieces.append(_thresholded_columns(model.lu.solve(rhs), threshold))
+            del rhs
+        csc = sp.hstack(pieces, format="csc") if pieces else sp.csc_array((n, n))
+        model._cache[key] = _target_from_csc(sp.csc_array(csc))
+    return model._cache[key]
+
+
+def _target_from_csc(csc: sp.csc_array) -> CopyTarget:
+    n, m = csc.shape
+    csr = sp.csr_array(csc)
+    csr.sort_indices()
+    if n == m and n > 0:
+        pattern = sp.csr_array((np.ones(csr.nnz), csr.indices, csr.indptr), shape=(n, n))
+        order = reverse_cuthill_mckee(sp.csr_matrix(pattern + pattern.T), symmetric_mode=True)
+        order = np.asarray(order, dtype=np.int64)
+        row_order = col_order = order
+        inverse = np.empty(n, dtype=np.int64)
+        inverse[order] = np.arange(n)
+        csr = sp.csr_array(csr[order][:, order])
+        csr.sort_indices()
+    else:
+        row_order = np.arange(n, dtype=np.int64)
+        col_order = np.arange(m, dtype=np.int64)
+    indptr = csr.indptr.astype(np.int64)
+    indices = csr.indices.astype(np.int64)
+    data = np.ascontiguousarray(csr.data, dtype=np.float64)
+    blocks = []
+    r0 = 0
+    while r0 < n:
+        r1, c0, c1 = r0, m, 0
+        while r1 < n and r1 - r0 < _ROW_BLOCK:
+            lo, hi = indptr[r1], indptr[r1 + 1]
+            new_c0 = min(c0, int(indices[lo])) if hi > lo else c0
+            new_c1 = max(c1, int(indices[hi - 1]) + 1) if hi > lo else c1
+            if r1 > r0 and (r1 + 1 - r0) * max(new_c1 - new_c0, 0) > _BLOCK_ENTRIES:
+                break
+            r1, c0, c1 = r1 + 1, new_c0, new_c1
+        lo, hi = int(indptr[r0]), int(indptr[r1])
+        if hi > lo:
+            local_rows = np.repeat(np.arange(r1 - r0), np.diff(indptr[r0 : r1 + 1]))
+            flat = local_rows * (c1 - c0) + (indices[lo:hi] - c0)
+            blocks.append((r0, r1, lo, hi, c0, c1, read_only(flat)))
+        r0 = r1
+    digest = hashlib.sha256()
+    digest.update(np.array([n, m], dtype=np.int64).tobytes())
+    for part in (row_order, col_order, indptr, indices, data):
+        digest.update(part.tobytes())
+    return CopyTarget(
+        (n, m),
+        read_only(row_order),
+        read_only(col_order),
+        read_only(indptr),
+        read_only(indices),
+        read_only(data),
+        tuple(blocks),
+        digest.hexdigest(),
+    )
+
+
+def _sampled_product(D: np.ndarray, W: np.ndarray, target: CopyTarget, out: np.ndarray) -> None:
+    """``out[e] = max((D W)[i_e, j_e], floor)`` at the stored entries, block by block."""
+    for r0, r1, lo, hi, c0, c1, flat in target.blocks:
+        np.take(D[r0:r1] @ W[:, c0:c1], flat, out=out[lo:hi])
+    np.maximum(out, _FLOOR, out=out)
+
+
+def refine_factors(
+    target: object,
+    factors: FactorPair,
+    n_iterations: int,
+    *,
+    tolerance: float = 0.0,
+    history: list | None = None,
+) -> FactorPair:
     """Warm-started Lee-Seung KL multiplicative updates (E21), ``target ~ D W``.
 
+    The updates are exact KL-MU on the (sparse) target: an entry with ``Z_ij = 0`` contributes
+    nothing to ``D^T (Z / DW)`` or ``(Z / DW) W^T``, so ``D W`` is only needed at the stored
+    entries. Cost O(nnz k) gathers per update, memory O((n + m) k + nnz) plus one bounded block.
+
     Args:
-        target: Z of shape (n, m), non-negative.
+        target: Z of shape (n, m), non-negative: a :class:`CopyTarget` (see
+            :func:`copy_basis_target`), a dense array or a sparse matrix (all entries > 0 kept).
         factors: starting D (n, k) and W (k, m).
-        n_iterations: number of updates of W then D.
+        n_iterations: most updates of W then D.
+        tolerance: stop early once an update lowers the KL divergence by no more than this
+            fraction of it (0 runs every update).
+        history: if given, the KL divergence before each update and after the last is appended.
     """
     D = np.array(factors.subtask_factor, dtype=np.float64)
     W = np.array(factors.mixing_factor, dtype=np.float64)
     if D.shape[1] == 0:
         return FactorPair(D, W)
-    Z = np.maximum(target, 0.0)
-    ratio = np.empty(Z.shape)  # C order like D @ W: one buffer reused in place, bit-identical
-    for _ in range(n_iterations):
-        np.matmul(D, W, out=ratio)
-        np.maximum(ratio, _FLOOR, out=ratio)
-        np.divide(Z, ratio, out=ratio)
-        step = D.T @ ratio
+    target = make_target(target)
+    if D.shape[0] != target.shape[0] or W.shape[1] != target.shape[1]:
+        raise ValueError(f"factors {D.shape} x {W.shape} do not fit the target {target.shape}")
+    D = D[target.row_order]
+    W = np.ascontiguousarray(W[:, target.col_order])
+    z = target.data
+    positive = z > 0
+    z_log_z = float(np.dot(z[positive], np.log(z[positive])))
+    z_sum = float(z.sum())
+    ratio = sp.csr_array((np.empty_like(z), target.indices, target.indptr), shape=target.shape)
+    ratio_t = ratio.T  # shares ratio.data
+    buffer = ratio.data
+    previous = None
+    track = history is not None or tolerance > 0
+    for iteration in range(n_iterations + 1):
+        if iteration == n_iterations and not track:
+            break
+        _sampled_product(D, W, target, buffer)
+        if track:
+            kl = z_log_z - float(np.dot(z, np.log(buffer))) - z_sum + float(D.sum(0) @ W.sum(1))
+            if history is not None:
+                history.append(kl)
+            if tolerance > 0 and previous is not None and previous - kl <= tolerance * abs(kl):
+                break
+            previous = kl
+        if iteration == n_iterations:
+            break
+        np.divide(z, buffer, out=buffer)
+        step = (ratio_t @ D).T
         step /= np.maximum(D.sum(axis=0)[:, None], _FLOOR)
         W *= step
-        np.matmul(D, W, out=ratio)
-        np.maximum(ratio, _FLOOR, out=ratio)
-        np.divide(Z, ratio, out=ratio)
+        _sampled_product(D, W, target, buffer)
+        np.divide(z, buffer, out=buffer)
         step = ratio @ W.T
         step /= np.maximum(W.sum(axis=1)[None, :], _FLOOR)
         D *= step
-    return FactorPair(D, W)
+    D_out = np.empty_like(D)
+    D_out[target.row_order] = D
+    W_out = np.empty_like(W)
+    W_out[:, target.col_order] = W
+    return FactorPair(D_out, W_out)

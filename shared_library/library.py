@@ -33,6 +33,7 @@ from mlmdp_marl.online import (
     access_matrix,
     build_base_layer,
     build_higher_layer,
+    copy_basis_target,
     grow_factors,
     refine_factors,
     subtask_basis,
@@ -42,7 +43,7 @@ from mlmdp_marl.readonly import read_only
 
 __all__ = ["Experience", "LibraryView", "SharedTaskLibrary", "SCHEMA_VERSION"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: the NMF memo (target digest, factor shape, stalled) per layer
 _MAGIC = b"MLMDPLIB"
 # File: magic (8 bytes) | SHA-256 of the rest (32) | header length (8) | JSON header | npz payload
 _REQUIRED_KEYS = frozenset(
@@ -65,6 +66,7 @@ _REQUIRED_KEYS = frozenset(
         "version",
         "factor_layers",
         "model_layers",
+        "nmf_memo",
     }
 )
 
@@ -198,7 +200,7 @@ class SharedTaskLibrary:
     def _reset_state(self) -> None:
         n_layers = self.config.n_layers
         self._seen: list[int] = []
-        self._is_seen = np.zeros(self.n_states, dtype=bool)
+        self._is_seen = bytearray(self.n_states)  # a bytearray: the cheapest per-step lookup
         self._n_modelled = 0
         self._shared_counts = np.zeros(self.n_states)
         self._subtask_counts = [0] * (n_layers - 1)  # subtasks born at each layer
@@ -206,6 +208,10 @@ class SharedTaskLibrary:
         self._creators: list[list[str]] = [[] for _ in range(n_layers - 1)]
         self._users: list[set[str]] = []  # per layer-0 subtask
         self._factors: list[FactorPair | None] = [None] * (n_layers - 1)
+        # per layer with factors: (target digest, factor shape, stalled) of its last refinement
+        self._nmf_memo: list[tuple[str, tuple[int, int], bool] | None] = [None] * (n_layers - 1)
+        # per global state, the layer-0 subtask of its largest D entry (-1: none or unmodelled)
+        self._main_subtask: list[int] | None = None
         self._buffer: deque[int] | None = (
             deque(maxlen=self.config.buffer_size) if self.config.buffer_size else None
         )
@@ -329,8 +335,7 @@ class SharedTaskLibrary:
             self._rebuild()
             changed = True
         elif self._layers and self._step - self._last_nmf >= self._nmf_wait:
-            self._refine()
-            changed = True
+            changed |= self._refine()
         elif (
             self._buffer is not None
             and self._layers
@@ -347,7 +352,7 @@ class SharedTaskLibrary:
         for state in (experience.state, experience.state_next):
             state = int(state)
             if not self._is_seen[state]:
-                self._is_seen[state] = True
+                self._is_seen[state] = 1
                 self._seen.append(state)
                 self._count_new(0, agent)
                 changed = True
@@ -355,13 +360,11 @@ class SharedTaskLibrary:
         self._shared_counts[target] += 1.0
         if self._buffer is not None:
             self._buffer.append(target)
-        factors = self._factors[0]
-        if factors is not None and factors.n_subtasks and self._local0 is not None:
-            local = self._local0[target]
-            if 0 <= local < factors.subtask_factor.shape[0]:
-                row = factors.subtask_factor[local]
-                if row.max() > 0:
-                    self._users[int(np.argmax(row))].add(agent)
+        main = self._main_subtask
+        if main is not None:
+            subtask = main[target]
+            if subtask >= 0:
+                self._users[subtask].add(agent)
         return changed
 
     def _count_new(self, layer: int, agent: str) -> None:
@@ -384,17 +387,44 @@ class SharedTaskLibrary:
         self._last_rebuild = self._step
         self._build_higher([base])
 
-    def _refine(self) -> None:
+    def _refine(self) -> bool:
+        """KL updates of every layer's factors on its sparse copy basis; True if any changed.
+
+        After a change of the target or of the factor shape all ``nmf_iterations`` updates run.
+        On unchanged data the updates stop once one gains less than ``nmf_tolerance``, and a
+        layer whose last refinement ended so ("stalled") is skipped until its data change.
+        """
+        cfg = self.config
         layers = list(self._layers)
+        refined = False
         for layer, model in enumerate(layers[:-1] if len(layers) > 1 else layers):
             factors = self._factors[layer] if layer < len(self._factors) else None
-            if factors is not None and factors.n_subtasks:
-                self._factors[layer] = refine_factors(
-                    model.dense_basis(), factors, self.config.nmf_iterations
-                )
+            if factors is None or not factors.n_subtasks:
+                continue
+            target = copy_basis_target(model, cfg.nmf_threshold)
+            shape = tuple(int(x) for x in factors.subtask_factor.shape)
+            memo = self._nmf_memo[layer]
+            unchanged = memo is not None and memo[0] == target.digest and memo[1] == shape
+            if unchanged and memo[2]:
+                continue
+            history: list[float] = []
+            self._factors[layer] = refine_factors(
+                target,
+                factors,
+                cfg.nmf_iterations,
+                tolerance=cfg.nmf_tolerance if unchanged else 0.0,
+                history=history,
+            )
+            stalled = len(history) >= 2 and (
+                history[-2] - history[-1] <= cfg.nmf_tolerance * abs(history[-1])
+            )
+            self._nmf_memo[layer] = (target.digest, shape, bool(stalled))
+            refined = True
         self._last_nmf = self._step
-        self._nmf_wait = min(2 * self._nmf_wait, self.config.nmf_interval_max)
-        self._build_higher(layers[:1])
+        self._nmf_wait = min(2 * self._nmf_wait, cfg.nmf_interval_max)
+        if refined:
+            self._build_higher(layers[:1])
+        return refined
 
     def _build_higher(self, layers: list[LayerModel], *, saved_layers: int | None = None) -> None:
         """Grow factors to the current sizes and (re)build every layer above the given ones.
@@ -432,6 +462,14 @@ class SharedTaskLibrary:
         self._set_local_index()
         self._last_higher = self._step
         base_factors = self._factors[0]
+        self._main_subtask = None
+        if base_factors is not None and base_factors.n_subtasks:
+            D = base_factors.subtask_factor
+            local = np.argmax(D, axis=1)
+            local[~(D.max(axis=1) > 0)] = -1
+            main = np.full(self.n_states, -1, dtype=np.int64)
+            main[self._layers[0].states] = local
+            self._main_subtask = main.tolist()
         if cfg.hierarchy == "mixture" and base_factors is not None and base_factors.n_subtasks:
             self._subtask_basis = read_only(subtask_basis(self._layers[0], base_factors, cfg))
 
@@ -486,6 +524,10 @@ class SharedTaskLibrary:
             "factor_layers": [i for i, f in enumerate(self._factors) if f is not None],
             "model_layers": len(self._layers),
             "has_buffer_at_build": self._buffer_at_build is not None,
+            "nmf_memo": [
+                None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
+                for m in self._nmf_memo
+            ],
         }
 
     def save(self, path: str | os.PathLike) -> None:
@@ -582,7 +624,8 @@ class SharedTaskLibrary:
     def _restore(self, header: dict, arrays) -> None:
         seen = arrays["seen"]
         self._seen = [int(s) for s in seen]
-        self._is_seen[seen] = True
+        for state in self._seen:
+            self._is_seen[state] = 1
         self._shared_counts = np.array(arrays["shared_counts"], dtype=np.float64)
         if self._buffer is not None:
             self._buffer.extend(int(s) for s in arrays["buffer"])
@@ -596,6 +639,15 @@ class SharedTaskLibrary:
             self._factors[layer] = FactorPair(
                 np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])
             )
+        memo = header["nmf_memo"]
+        if not isinstance(memo, list) or len(memo) != len(self._nmf_memo):
+            raise TypeError(f"nmf_memo must be a list of {len(self._nmf_memo)} entries")
+        self._nmf_memo = [
+            None
+            if m is None
+            else (str(m["digest"]), tuple(int(x) for x in m["shape"]), bool(m["stalled"]))
+            for m in memo
+        ]
         self._step = header["step"]
         self._last_rebuild = header["last_rebuild"]
         self._last_nmf = header["last_nmf"]
