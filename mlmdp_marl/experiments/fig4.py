@@ -25,13 +25,14 @@ from typing import Any
 
 import numpy as np
 
+from mlmdp_marl.experiments.ablations import reveal_map
 from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
 from mlmdp_marl.online import OnlineConfig
 
-__all__ = ["CONDITIONS", "add_arguments", "fig4_job", "plot_results", "run"]
+__all__ = ["ABLATIONS", "CONDITIONS", "add_arguments", "fig4_job", "plot_results", "run"]
 
 # Tuned on env seeds 100-102 (docs/RESULTS.md, "Tuning"); OnlineConfig's defaults are the first.
 TUNED_HIERARCHY = {
@@ -56,7 +57,6 @@ MIXTURE = {
 
 CONDITIONS: dict[str, dict[str, Any]] = {
     "hier-weights": {"kind": "online", "config": TUNED_HIERARCHY},
-    "hier-weights-first": {"kind": "online", "config": TUNED_HIERARCHY_FIRST},
     "hier-mixture": {"kind": "online", "config": MIXTURE},
     "explore-matched": {"kind": "explore", "config": TUNED_HIERARCHY},
     "explore-tuned": {"kind": "explore", "config": TUNED_EXPLORE},
@@ -66,6 +66,13 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "sweeper": {"kind": "sweeper", "config": {}},
 }
 
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "hier-weights-first": {"kind": "online", "config": TUNED_HIERARCHY_FIRST},
+    "hier-weights-known-map": {"kind": "online", "config": TUNED_HIERARCHY, "map": "known"},
+    "explore-tuned-known-map": {"kind": "explore", "config": TUNED_EXPLORE, "map": "known"},
+}
+"""Conditions run only when named in ``--conditions`` (issue 5's ablations)."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=None, help="steps per run (50000)")
@@ -73,7 +80,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--conditions",
         default=",".join(CONDITIONS),
-        help="comma-separated subset of: " + ", ".join(CONDITIONS),
+        help="comma-separated subset of: "
+        + ", ".join(CONDITIONS)
+        + " (default: all of these); ablations: "
+        + ", ".join(ABLATIONS),
     )
 
 
@@ -87,6 +97,9 @@ def fig4_job(spec: RunSpec) -> list[dict[str, Any]]:
     foragers, libraries = make_foragers(
         p["kind"], env, spec.seed, config=config, library="independent"
     )
+    if p.get("map") == "known":
+        for library in {id(lib): lib for lib in libraries.values() if lib is not None}.values():
+            reveal_map(library, env.unwrapped.layout)
     checkpoints = sorted({int(c) for c in np.linspace(0, p["steps"], 51)[1:]})
     result = play_foragers(
         env, foragers, libraries, seed=spec.seed, steps=p["steps"], checkpoints=checkpoints
@@ -108,10 +121,11 @@ def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=20, quick=2)
     steps = args.steps or (2000 if args.quick else 50_000)
     chosen = [c.strip() for c in args.conditions.split(",") if c.strip()]
-    unknown = sorted(set(chosen) - set(CONDITIONS))
+    every = {**CONDITIONS, **ABLATIONS}
+    unknown = sorted(set(chosen) - set(every))
     if unknown:
-        raise SystemExit(f"unknown conditions {unknown}; choose from {list(CONDITIONS)}")
-    conditions = {name: CONDITIONS[name] for name in chosen}
+        raise SystemExit(f"unknown conditions {unknown}; choose from {list(every)}")
+    conditions = {name: every[name] for name in chosen}
     params = {"steps": steps, "n_rooms": args.rooms, "layout": args.layout}
     specs = make_specs("fig4", conditions, spawn_seeds(args.seed, runs), params=params)
     resolved = {  # every setting, so that the manifest outlives a change of defaults

@@ -1,0 +1,65 @@
+"""Ablations of the online agent that change what its library knows (issue 5).
+
+``reveal_map`` turns "map learned online" into "map known": before the first step, a
+cartographer forager records every state of the layout into the library, in breadth-first order
+from the start, ``k^0`` states (one subtask genesis) at a time, and after each batch the library
+is committed until it has rebuilt its model and refined its factors once. Revealing the map in
+one batch would not do: subtasks born at the same instant start from identical factor columns
+(F.3's growth rule), and the multiplicative updates keep identical columns identical, so the
+hierarchy would stay degenerate. The forager's own visit counts stay empty (the cartographer's
+counts are its own under ``count_scope="agent"``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from mlmdp_marl.experience import Experience
+
+__all__ = ["CARTOGRAPHER", "reveal_map"]
+
+CARTOGRAPHER = "cartographer"
+
+
+def reveal_map(library: Any, layout: Any) -> int:
+    """Record every state of ``layout`` into ``library`` and commit until it is modelled.
+
+    Args:
+        library: a :class:`shared_library.SharedTaskLibrary` with no experience yet.
+        layout: the environment's layout (``move_table`` of shape (n_states, n_actions) and
+            ``start_states``).
+
+    Returns:
+        the library version after the map is modelled.
+    """
+    moves = np.asarray(layout.move_table)
+    if library.n_seen:
+        raise ValueError(f"reveal_map needs an empty library; it has seen {library.n_seen} states")
+    if moves.shape[0] != library.n_states:
+        raise ValueError(
+            f"layout has {moves.shape[0]} states; the library models {library.n_states}"
+        )
+    start = int(layout.start_states[0])
+    order, seen, queue = [], {start}, deque([start])
+    while queue:
+        state = queue.popleft()
+        order.append(state)
+        for target in moves[state]:
+            target = int(target)
+            if target not in seen:
+                seen.add(target)
+                queue.append(target)
+    library.join(CARTOGRAPHER)
+    config = library.config
+    batch = int(config.genesis_factors[0]) if config.genesis_factors else len(order)
+    settle = config.refresh_interval + config.nmf_interval  # a rebuild, then a refinement
+    version = library.version
+    for first in range(0, len(order), batch):
+        for state in order[first : first + batch]:
+            library.record(CARTOGRAPHER, Experience(state, state))
+        for _ in range(settle):
+            version = library.commit()
+    return version
