@@ -11,8 +11,8 @@
    states). The library is fed, through its public ``record``/``commit``, the transitions of
    a breadth-first sweep from the start cell up to N seen states, so the base layer is built
    on exactly N states; then empty commits run until the next model change, which is the
-   library's own NMF refresh (dense copy basis of the base layer + KL updates). Each N runs in
-   a fresh subprocess, which reports
+   library's own NMF refresh (the thresholded sparse copy basis of the base layer, solved in
+   column blocks, + sparse KL updates). Each N runs in a fresh subprocess, which reports
 
    * the library's array bytes: every ndarray reachable from the library object (deduplicated
      by buffer; sparse matrices through their data/indices/indptr), and SuperLU factors as
@@ -20,7 +20,8 @@
      static part: passive dynamics, neighbour tables, counts), after the rebuild and after the
      refresh (the view each forager reads is built first, as ``play_foragers`` does);
    * RSS before the refresh, the peak RSS during the refresh commit (VmHWM reset just before
-     it through ``/proc/self/clear_refs``), and RSS after it.
+     it through ``/proc/self/clear_refs``), and RSS after it;
+   * the sparse NMF target: its entries, entries per column (mean, max) and bytes.
 
    The refresh is run with ``nmf_iterations=1`` (default 20) to keep the run short: every KL
    iteration allocates the same temporaries, so the peak does not depend on the count; one
@@ -37,6 +38,7 @@ Usage (from the repository root)::
     python benchmarks/sharing.py             # ~4 min, peak ~4.5 GB RSS; writes sharing.json
     python benchmarks/sharing.py --quick     # ~30 s smoke run
     python benchmarks/sharing.py --skip-memory --steps 20000
+    python benchmarks/sharing.py --skip-throughput --out benchmarks/sharing_memory.json
 """
 
 from __future__ import annotations
@@ -225,7 +227,7 @@ class PeakRSS:
 
 def memory_child(n_target: int, genesis: int) -> dict:
     from mlmdp_marl.experience import Experience
-    from mlmdp_marl.online import refine_factors
+    from mlmdp_marl.online import copy_basis_target, refine_factors
     from shared_library import SharedTaskLibrary
 
     env = make_env(n_agents=1, max_cycles=10, layout=rooms_map(GRID_ROOMS, ROOM_SIDE))
@@ -271,8 +273,9 @@ def memory_child(n_target: int, genesis: int) -> dict:
     view = library.view()
     n_subtasks = library.n_subtasks(0)
 
-    target = np.full((n_seen, n_seen), 0.5)  # one KL iteration, for the time extrapolation
-    clock = time.perf_counter()
+    target = copy_basis_target(view.layers[0], config.nmf_threshold)  # cached by the refresh
+    per_column = np.bincount(target.indices, minlength=target.shape[1])
+    clock = time.perf_counter()  # one KL iteration on the library's target, to extrapolate
     refine_factors(target, view.factors[0], 1)
     iteration_s = time.perf_counter() - clock
     return {
@@ -300,6 +303,11 @@ def memory_child(n_target: int, genesis: int) -> dict:
         "refresh_default_iterations_s_est": refresh_s
         + (config_default_iterations() - 1) * iteration_s,
         "dense_basis_bytes": 8 * n_seen * n_seen,
+        "nmf_threshold": config.nmf_threshold,
+        "target_nnz": target.nnz,
+        "target_nnz_per_column_mean": float(per_column.mean()),
+        "target_nnz_per_column_max": int(per_column.max()),
+        "target_bytes": target.nbytes(),
     }
 
 
@@ -346,6 +354,7 @@ def fit_memory(rows: list[dict]) -> dict:
         "library bytes after rebuild": "bytes_after_rebuild",
         "library bytes after refresh": "bytes_after_refresh",
         "LU nnz": "lu_nnz_after_rebuild",
+        "NMF target nnz": "target_nnz",
         "peak RSS of refresh - RSS before": None,
         "RSS after refresh - RSS before": None,
     }
@@ -414,6 +423,7 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=2, help="timed rounds of every K")
     parser.add_argument("--quick", action="store_true", help="2,000 steps, 1 round, small N")
     parser.add_argument("--skip-memory", action="store_true")
+    parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument(
         "--memory-child", nargs=2, type=int, metavar=("N", "K"), help=argparse.SUPPRESS
     )
@@ -430,29 +440,31 @@ def main() -> int:
 
     print("BLAS pinned to 1 thread (OPENBLAS_NUM_THREADS=1 + threadpool_limits(1))")
     print(f"load average at start: {load()}")
-    with threadpool_limits(limits=1):
-        print(f"throughput: {steps:,} env steps per run, {N_ROOMS} rooms, best of {rounds}")
-        rows = bench_sharing(steps, rounds)
-    print()
-    print(
-        "| foragers | best wall s | best CPU s | agent-steps/s (wall) | agent-steps/s (CPU) "
-        "| env steps/s (wall) | rate / (K rate(1)) wall | by CPU | goals |"
-    )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for row in rows:
+    rows, share8, share8_cpu, met = [], None, None, None
+    if not args.skip_throughput:
+        with threadpool_limits(limits=1):
+            print(f"throughput: {steps:,} env steps per run, {N_ROOMS} rooms, best of {rounds}")
+            rows = bench_sharing(steps, rounds)
+        print()
         print(
-            f"| {row['foragers']} | {row['best_wall_s']:.2f} | {row['best_cpu_s']:.2f} | "
-            f"{row['agent_steps_per_s']:,.0f} | {row['agent_steps_per_cpu_s']:,.0f} | "
-            f"{row['env_steps_per_s']:,.0f} | {row['share_of_k_times_single']:.2f} | "
-            f"{row['share_by_cpu']:.2f} | {row['goals']} |"
+            "| foragers | best wall s | best CPU s | agent-steps/s (wall) | agent-steps/s (CPU) "
+            "| env steps/s (wall) | rate / (K rate(1)) wall | by CPU | goals |"
         )
-    share8 = rows[-1]["share_of_k_times_single"]
-    share8_cpu = rows[-1]["share_by_cpu"]
-    met = share8 >= TARGET_SHARE
-    print(
-        f"rate(8) / (8 rate(1)) = {share8:.2f} wall clock ({share8_cpu:.2f} by CPU time): "
-        f"target >= {TARGET_SHARE} {'met' if met else 'missed'}"
-    )
+        print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        for row in rows:
+            print(
+                f"| {row['foragers']} | {row['best_wall_s']:.2f} | {row['best_cpu_s']:.2f} | "
+                f"{row['agent_steps_per_s']:,.0f} | {row['agent_steps_per_cpu_s']:,.0f} | "
+                f"{row['env_steps_per_s']:,.0f} | {row['share_of_k_times_single']:.2f} | "
+                f"{row['share_by_cpu']:.2f} | {row['goals']} |"
+            )
+        share8 = rows[-1]["share_of_k_times_single"]
+        share8_cpu = rows[-1]["share_by_cpu"]
+        met = share8 >= TARGET_SHARE
+        print(
+            f"rate(8) / (8 rate(1)) = {share8:.2f} wall clock ({share8_cpu:.2f} by CPU time): "
+            f"target >= {TARGET_SHARE} {'met' if met else 'missed'}"
+        )
 
     memory, fits = [], None
     if not args.skip_memory:
@@ -465,17 +477,20 @@ def main() -> int:
         print()
         print(
             "| seen n | k^0 | subtasks | LU nnz | library MiB after rebuild | after refresh | "
-            "RSS before MiB | peak RSS in refresh | RSS after | dense n² MiB | refresh s "
-            "(1 it) | KL it s | est. refresh s (20 it) |"
+            "RSS before MiB | peak RSS in refresh | RSS after | dense n² MiB | target nnz "
+            "| nnz/col mean | max | target MiB | refresh s (1 it) | KL it s | "
+            "est. refresh s (20 it) |"
         )
-        print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        print("|---:" * 17 + "|")
         for r in memory:
             print(
                 f"| {r['n_seen']:,} | {r['genesis_factor']} | {r['n_subtasks']} | "
                 f"{r['lu_nnz_after_rebuild']:,} | {mib(r['bytes_after_rebuild'])} | "
                 f"{mib(r['bytes_after_refresh'])} | {mib(r['rss_after_rebuild'])} | "
                 f"{mib(r['rss_peak_refresh'])} | {mib(r['rss_after_refresh'])} | "
-                f"{mib(r['dense_basis_bytes'])} | {r['refresh_commit_s']:.1f} | "
+                f"{mib(r['dense_basis_bytes'])} | {r['target_nnz']:,} | "
+                f"{r['target_nnz_per_column_mean']:.1f} | {r['target_nnz_per_column_max']} | "
+                f"{mib(r['target_bytes'])} | {r['refresh_commit_s']:.1f} | "
                 f"{r['kl_iteration_s']:.2f} | {r['refresh_default_iterations_s_est']:.0f} |"
             )
         print("\nlog-log slope against seen states (k^0 = 25):")

@@ -639,15 +639,7 @@ class SharedTaskLibrary:
             self._factors[layer] = FactorPair(
                 np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])
             )
-        memo = header["nmf_memo"]
-        if not isinstance(memo, list) or len(memo) != len(self._nmf_memo):
-            raise TypeError(f"nmf_memo must be a list of {len(self._nmf_memo)} entries")
-        self._nmf_memo = [
-            None
-            if m is None
-            else (str(m["digest"]), tuple(int(x) for x in m["shape"]), bool(m["stalled"]))
-            for m in memo
-        ]
+        self._nmf_memo = _parse_nmf_memo(header["nmf_memo"], len(self._nmf_memo))
         self._step = header["step"]
         self._last_rebuild = header["last_rebuild"]
         self._last_nmf = header["last_nmf"]
@@ -666,6 +658,31 @@ class SharedTaskLibrary:
     def __repr__(self) -> str:
         layers = [(m.n_interior, self.n_subtasks(i)) for i, m in enumerate(self._layers)]
         return f"SharedTaskLibrary(version={self.version}, seen={self.n_seen}, layers={layers})"
+
+
+def _parse_nmf_memo(memo: object, n_layers: int) -> list:
+    """The saved NMF memo: per layer None or (target digest, factor shape, stalled)."""
+    if not isinstance(memo, list) or len(memo) != n_layers:
+        raise TypeError(f"nmf_memo must be a list of {n_layers} entries; got {memo!r}")
+    parsed = []
+    for entry in memo:
+        if entry is None:
+            parsed.append(None)
+            continue
+        if not isinstance(entry, dict) or set(entry) != {"digest", "shape", "stalled"}:
+            raise TypeError(f"malformed nmf_memo entry {entry!r}")
+        digest, shape, stalled = entry["digest"], entry["shape"], entry["stalled"]
+        if (
+            not isinstance(digest, str)
+            or len(digest) != 64
+            or not isinstance(shape, list)
+            or len(shape) != 2
+            or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in shape)
+            or not isinstance(stalled, bool)
+        ):
+            raise TypeError(f"malformed nmf_memo entry {entry!r}")
+        parsed.append((digest, (shape[0], shape[1]), stalled))
+    return parsed
 
 
 def _sha256_csr(matrix: sp.csr_array) -> str:
