@@ -10,7 +10,10 @@ exponentiated interior reward and the desirability basis of the layer's virtual 
 
 Growth (F.2-F.3): every ``k^l`` new states at layer l a subtask is born (new factor column = mean
 of the existing ones, all ones for the first), which is a new interior state of layer l + 1.
-Fine-tuning (F.4): warm-started KL multiplicative updates (E21) of ``Z_copies ~ D W``.
+Fine-tuning (F.4): warm-started KL multiplicative updates (E21) of ``Z_copies ~ D W``. The target
+is Z_copies with entries below ``nmf_threshold`` of their column's peak dropped, solved in column
+blocks and stored sparse (:func:`copy_basis_target`); the updates are exact KL updates on it and
+need ``D W`` only at its entries, so no (n, n) array is ever formed (issue 6).
 """
 
 from __future__ import annotations
@@ -289,7 +292,11 @@ class LayerModel:
         return int(self.states.size)
 
     def dense_basis(self) -> np.ndarray:
-        """Z_copies as a dense read-only (n, n) array, computed once per model and shared."""
+        """Z_copies as a dense read-only (n, n) array, computed once per model and shared.
+
+        For small layers (tests, diagnostics, a forager's dense fast path): the library itself
+        never calls it; its NMF uses the sparse :func:`copy_basis_target`.
+        """
         if "dense" not in self._cache:
             self._cache["dense"] = read_only(dense_copy_basis(self))
         return self._cache["dense"]
