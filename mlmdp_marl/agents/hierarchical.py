@@ -21,6 +21,9 @@ the hierarchical component a_hl driven by the instruction (E17) of an activated 
 
 from __future__ import annotations
 
+from bisect import bisect_right
+from math import isfinite
+
 import numpy as np
 
 from mlmdp_marl.agents.base import as_generator, check_agent_id
@@ -33,6 +36,26 @@ __all__ = ["CONDITIONS", "HierarchicalForager"]
 CONDITIONS = ("passive", "explore", "hier", "online")
 DENSE_LIMIT = 3000  # base layers up to this size use a shared dense basis once stable
 STABLE_STEPS = 25  # own steps a base model must last before its dense basis is formed
+_FAST_ROW = 7  # numpy sums rows of up to 7 floats left to right: the fast path does the same
+_INT64 = np.int64
+_UNBOUND = object()  # no view seen yet
+
+
+def _draw(weights: list, rng: np.random.Generator) -> int:
+    """:func:`~mlmdp_marl.policies.sample_index` of a short list of floats: the same cumulative
+    sums (np.cumsum adds left to right), the same single ``rng.random()`` and the same search."""
+    total = weights[0]
+    cumulative = [total]
+    for w in weights[1:]:
+        total += w
+        cumulative.append(total)
+    target = rng.random() * total
+    if min(weights) < 0:  # not sorted: leave the search to numpy, as sample_index does
+        index = int(np.searchsorted(np.array(cumulative), target, side="right"))
+    else:
+        index = bisect_right(cumulative, target)
+    last = len(cumulative) - 1
+    return index if index < last else last
 
 
 class HierarchicalForager:
@@ -75,20 +98,73 @@ class HierarchicalForager:
         self._base_stamp: tuple | None = None
         self._base_age = 0
         self._dense: np.ndarray | None = None
+        # Per-step caches (pure functions of the view and the library's constant tables; none
+        # of them changes a float or a draw): see _bind and _row.
+        self._view: object = _UNBOUND
+        self._rows: dict[int, tuple] = {}
+        self._static: object = None
+        self._static_rows: list | None = None
+        self._interval = 0
+        self._decay = None
+        self._column: np.ndarray | None = None
+        self._mix: dict | None = None  # per-view constants of the mixture form
+        self._instruction_key: object = None  # the instruction whose z_subtasks are cached
+        self._tails: dict = {}
 
     # ------------------------------------------------------------------ contract
     def act(self, observation: object, view: object) -> int:
         """Sample a next state from the composite policy at ``observation``; return its action."""
-        state = self._state(observation, "observation")
-        if not hasattr(view, "neighbours") or not hasattr(view, "version"):
-            raise TypeError(
-                f"view must be a library view (SharedTaskLibrary.view()); got "
-                f"{type(view).__name__} for {self.agent_id}"
-            )
-        self._refresh(view)
+        kind = type(observation)
+        if kind is _INT64 or kind is int:
+            state = int(observation)
+            if not 0 <= state < self.n_states:
+                self._state(observation, "observation")  # raises
+        else:
+            state = self._state(observation, "observation")
+        if view is not self._view:
+            self._bind(view)
+        row = self._rows.get(state)
+        if row is None:
+            row = self._row(view, state)
+        n, probs, actions, index, modelled = row[:5]
+        if self._passive:
+            # a = p: the composed task is never read, so it is not recomposed either
+            if n > _FAST_ROW:
+                return int(actions[sample_index(row[6], self.rng)])
+            return actions[_draw(probs, self.rng)]
+        if view.version != self._version or self._since_refresh >= self._interval:
+            self._refresh(view)
         if self._stale:
             self._desirability = layer_desirability(view.layers[0], self._weights)
             self._stale = False
+        if n > _FAST_ROW:
+            return self._act_arrays(view, state)
+        # z at the next states (_neighbour_desirability), then a = p z / G[z] (controlled_row)
+        desirability = self._desirability
+        if modelled and desirability.size:
+            z = desirability[index].tolist()
+        else:
+            z = self._frontier_row(view, row, desirability)
+        weights = [p * v for p, v in zip(probs, z, strict=True)]
+        total = weights[0]
+        for w in weights[1:]:
+            total += w
+        if not total > 0 or not isfinite(total):
+            total = probs[0]
+            for p in probs[1:]:
+                total += p
+            weights = probs
+        explore = [w / total for w in weights]
+        if self._mixture:
+            return actions[self._mixture_fast(view, state, row, explore)]
+        alpha = self._alpha
+        beta = 1.0 - alpha
+        return actions[
+            _draw([alpha * p + beta * e for p, e in zip(probs, explore, strict=True)], self.rng)
+        ]
+
+    def _act_arrays(self, view: object, state: int) -> int:
+        """act after the refresh with numpy rows (rows longer than _FAST_ROW)."""
         cfg = view.config
         targets = view.neighbours[state]
         probs = view.neighbour_probs[state]
@@ -113,8 +189,16 @@ class HierarchicalForager:
         view: object = None,
     ) -> Experience:
         """Count the visit to ``observation_next`` and return the transition for the library."""
-        state = self._state(observation, "observation")
-        state_next = self._state(observation_next, "observation_next")
+        kind = type(observation)
+        if (kind is _INT64 or kind is int) and 0 <= observation < self.n_states:
+            state = int(observation)
+        else:
+            state = self._state(observation, "observation")
+        kind = type(observation_next)
+        if (kind is _INT64 or kind is int) and 0 <= observation_next < self.n_states:
+            state_next = int(observation_next)
+        else:
+            state_next = self._state(observation_next, "observation_next")
         self.counts[state_next] += 1.0
         self._base_age += 1
         if view is not None and self._version == view.version and self._weights.size:
@@ -144,6 +228,57 @@ class HierarchicalForager:
                 f"{name} must lie in [0, {self.n_states}); got {state} for {self.agent_id}"
             )
         return state
+
+    def _bind(self, view: object) -> None:
+        """Check a view seen for the first time and key the per-view caches on it."""
+        if not hasattr(view, "neighbours") or not hasattr(view, "version"):
+            raise TypeError(
+                f"view must be a library view (SharedTaskLibrary.view()); got "
+                f"{type(view).__name__} for {self.agent_id}"
+            )
+        cfg = view.config
+        self._view = view
+        self._rows = {}
+        self._interval = cfg.higher_interval
+        self._passive = self.condition == "passive"
+        self._mixture = cfg.hierarchy == "mixture" and self.condition in ("hier", "online")
+        self._alpha = cfg.passive_weight
+        self._decay = None
+        self._mix = None
+        self._instruction_key = None
+        static = (view.neighbours, view.neighbour_probs, view.neighbour_actions)
+        if self._static is None or any(
+            a is not b for a, b in zip(static, self._static, strict=True)
+        ):
+            self._static = static
+            self._static_rows = [None] * len(view.neighbours)
+
+    def _row(self, view: object, state: int) -> tuple:
+        """The cached row of ``state`` for this view: (n, probs, actions, local index array,
+        all next states modelled, targets, probs array); floats and ints as Python numbers."""
+        static = self._static_rows[state]
+        if static is None:
+            targets = view.neighbours[state]
+            probs = view.neighbour_probs[state]
+            static = (
+                targets.size,
+                probs.tolist(),
+                [int(a) for a in view.neighbour_actions[state]],
+                targets,
+                probs,
+            )
+            self._static_rows[state] = static
+        n, probs_list, actions, targets, probs = static
+        local = np.asarray(view.local_index[targets])
+        modelled = bool(np.all(local >= 0))
+        own = int(view.local_index[state])
+        row = (n, probs_list, actions, local if modelled else None, modelled, targets, probs, own)
+        self._rows[state] = row
+        return row
+
+    def _frontier_row(self, view: object, row: tuple, desirability: np.ndarray) -> list:
+        """_neighbour_desirability for a row with a frontier state (or no model), as floats."""
+        return self._neighbour_desirability(view, row[5]).tolist()
 
     def _counts(self, view: object) -> np.ndarray:
         return view.shared_counts if view.config.count_scope == "shared" else self.counts
@@ -226,14 +361,22 @@ class HierarchicalForager:
 
     def _update_count(self, view: object, state_next: int) -> None:
         """Incremental (E22) update of the composed desirability after one visit."""
-        local = view.local_index[state_next]
+        local = int(view.local_index[state_next])
         if local < 0 or self.condition == "hier":
             return
-        old = self._weights[local]
-        new = old * np.exp(-view.config.novelty_sharpness)
-        self._weights[local] = new
-        if self._dense is not None:  # rank-one update of z = Z w + z_frontier (E9)
-            self._desirability += (new - old) * self._dense[:, local]
+        if view is not self._view or self._decay is None:
+            self._decay = float(np.exp(-view.config.novelty_sharpness))
+        weights = self._weights
+        old = weights.item(local)
+        new = old * self._decay
+        weights[local] = new
+        dense = self._dense
+        if dense is not None:  # rank-one update of z = Z w + z_frontier (E9)
+            column = self._column
+            if column is None or column.size != dense.shape[0]:
+                column = self._column = np.empty(dense.shape[0])
+            np.multiply(dense[:, local], new - old, out=column)
+            self._desirability += column
         else:
             self._stale = True
 
@@ -249,6 +392,115 @@ class HierarchicalForager:
         return np.where(local >= 0, self._desirability[np.maximum(local, 0)], frontier)
 
     # ------------------------------------------------------------------ mixture form (Eq. 2)
+    def _mixture_constants(self, view: object) -> dict:
+        """What _mixture_choice recomputes every step but only depends on the view."""
+        cfg = view.config
+        alphas = np.array(cfg.mixture_weights)
+        if self.condition == "hier":
+            alphas = np.array([alphas[0], 0.0, alphas[2]])
+        alphas = alphas / alphas.sum()
+        ready = (
+            view.subtask_basis is not None
+            and len(view.layers) >= 2
+            and view.n_subtasks(0) >= 2
+            and view.subtask_basis.shape[0] == view.layers[0].n_interior
+        )
+        mix = {
+            "alphas": alphas,
+            "a0": alphas[0].item(),
+            "a1": alphas[1].item(),
+            "ready": ready,
+            "n_subtasks": view.n_subtasks(0) if ready else 0,
+            "access": {},  # own local index -> (norm, access / norm, access)
+            "zero_tails": {},  # own local index -> access / norm * exp(0) (fresh instruction)
+            "ones": None,  # subtask_basis @ ones (z_hl of a fresh instruction)
+            "buffer": None,
+            "base": None,
+        }
+        self._mix = mix
+        return mix
+
+    def _mixture_fast(self, view: object, state: int, row: tuple, explore: list) -> int:
+        """_mixture_choice with the view's constants cached and the short rows as floats.
+
+        Every float is formed by the same operation on the same operands as in
+        :meth:`_mixture_choice`; the long rows (targets + subtasks) stay numpy arrays, summed by
+        numpy, and the draw is :func:`sample_index` on the same values.
+        """
+        mix = self._mix if self._mix is not None else self._mixture_constants(view)
+        n, probs = row[0], row[1]
+        a0, a1 = mix["a0"], mix["a1"]
+        physical = [a0 * p + a1 * e for p, e in zip(probs, explore, strict=True)]
+        local = row[7]
+        alphas = mix["alphas"]
+        if not (mix["ready"] and local >= 0) or alphas[2] == 0:
+            total = physical[0]
+            for x in physical[1:]:
+                total += x
+            return _draw([x / total for x in physical], self.rng)
+        entry = mix["access"].get(local)
+        if entry is None:
+            access = view.access[0][local]
+            norm = 1.0 + access.sum()
+            entry = mix["access"][local] = (norm, access / norm, access)
+        norm, scaled, access = entry
+        size = mix["n_subtasks"]
+        if access.size != size:  # not the shapes _mixture_choice expects: let it decide
+            return self._mixture_choice(view, state, row[5], row[6], np.array(explore))
+        if self._instruction is None:
+            self._instruction = np.zeros(size)
+            ones = mix["ones"]
+            if ones is None:
+                ones = mix["ones"] = view.subtask_basis @ np.ones(size)
+            self._hl_desirability = ones
+            self._instruction_key = None
+        # z_hl at the next states (_hl_targets)
+        hl_z = self._hl_desirability
+        if row[4] and hl_z.size:
+            z_targets = hl_z[row[3]].tolist()
+        else:
+            z_targets = self._hl_targets(view, row[5]).tolist()
+        # the subtask part of the mass, access / norm * exp(instruction / T), cached per
+        # instruction (a fresh instruction is zeros: cached per view)
+        instruction = self._instruction
+        if instruction is not self._instruction_key:
+            self._instruction_key = instruction
+            fresh = not instruction.any() and instruction.size == size
+            self._tails = mix["zero_tails"] if fresh else {}
+            self._z_subtasks = None
+        tail = self._tails.get(local)
+        if tail is None:
+            if self._z_subtasks is None:
+                self._z_subtasks = np.exp(np.clip(instruction / view.config.temperature, -700, 700))
+            tail = self._tails[local] = scaled * self._z_subtasks
+        width = n + size
+        buffer = mix["buffer"]
+        if buffer is None or buffer.size != width:
+            buffer = mix["buffer"] = np.empty(width)
+            mix["base"] = np.zeros(width)
+        base = mix["base"]
+        buffer[:n] = [p / norm * z for p, z in zip(probs, z_targets, strict=True)]
+        buffer[n:] = tail
+        total = buffer.sum()
+        if total > 0:
+            hl = buffer / total
+        else:
+            hl = np.concatenate([row[6], 0 * access])
+        base[:n] = physical
+        base[n:] = 0.0
+        mixed = base + alphas[2] * hl
+        choice = sample_index(mixed / mixed.sum(), self.rng)
+        if choice >= n:  # a subtask state: activate the higher layer (D.5 step 3)
+            self._activate(view, choice - n)
+            self.activations += 1
+            probs_array = row[6]
+            z_targets = self._hl_targets(view, row[5])
+            hl_physical = probs_array * z_targets
+            hl_physical = hl_physical / hl_physical.sum() if hl_physical.sum() > 0 else probs_array
+            mixed = np.array(physical) + alphas[2] * hl_physical
+            choice = sample_index(mixed / mixed.sum(), self.rng)
+        return choice
+
     def _mixture_choice(self, view, state, targets, probs, explore) -> int:
         cfg = view.config
         alphas = np.array(cfg.mixture_weights)
