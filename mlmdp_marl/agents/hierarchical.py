@@ -38,6 +38,10 @@ DENSE_LIMIT = 3000  # base layers up to this size use a shared dense basis once 
 STABLE_STEPS = 25  # own steps a base model must last before its dense basis is formed
 _FAST_ROW = 7  # numpy sums rows of up to 7 floats left to right: the fast path does the same
 _INT64 = np.int64
+# the ufuncs behind ndarray.sum, /, *, + and np.cumsum on float64 vectors (same loops, no wrappers)
+_sum = np.add.reduce
+_cumsum = np.add.accumulate
+_add, _multiply, _divide = np.add, np.multiply, np.divide
 _UNBOUND = object()  # no view seen yet
 
 
@@ -98,18 +102,53 @@ class HierarchicalForager:
         self._base_stamp: tuple | None = None
         self._base_age = 0
         self._dense: np.ndarray | None = None
-        # Per-step caches (pure functions of the view and the library's constant tables; none
-        # of them changes a float or a draw): see _bind and _row.
-        self._view: object = _UNBOUND
-        self._rows: dict[int, tuple] = {}
-        self._static: object = None
+        self._reset_caches()
+
+    # Per-step caches: pure functions of the view, the library's constant tables and the
+    # current instruction. None of them changes a float or a draw; they are dropped when the
+    # forager is copied or pickled (a view holds factorisations that do not pickle).
+    _CACHES = (
+        "_view",
+        "_rows",
+        "_static",
+        "_static_rows",
+        "_interval",
+        "_passive",
+        "_mixture",
+        "_alpha",
+        "_decay",
+        "_column",
+        "_mix",
+        "_instruction_key",
+        "_tails",
+        "_z_subtasks",
+    )
+
+    def _reset_caches(self) -> None:
+        self._view: object = _UNBOUND  # the view the caches below were built for
+        self._rows: dict[int, tuple] = {}  # state -> row (see _row), for self._view
+        self._static: tuple | None = None  # the library's neighbour tables of _static_rows
         self._static_rows: list | None = None
         self._interval = 0
-        self._decay = None
-        self._column: np.ndarray | None = None
+        self._passive = self.condition == "passive"
+        self._mixture = False
+        self._alpha = 0.0
+        self._decay: float | None = None  # exp(-beta_f) of _update_count
+        self._column: np.ndarray | None = None  # scratch of the rank-one update
         self._mix: dict | None = None  # per-view constants of the mixture form
-        self._instruction_key: object = None  # the instruction whose z_subtasks are cached
+        self._instruction_key: object = None  # the instruction whose _tails are cached
         self._tails: dict = {}
+        self._z_subtasks: np.ndarray | None = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for name in self._CACHES:
+            state.pop(name, None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._reset_caches()
 
     # ------------------------------------------------------------------ contract
     def act(self, observation: object, view: object) -> int:
@@ -414,8 +453,7 @@ class HierarchicalForager:
             "access": {},  # own local index -> (norm, access / norm, access)
             "zero_tails": {},  # own local index -> access / norm * exp(0) (fresh instruction)
             "ones": None,  # subtask_basis @ ones (z_hl of a fresh instruction)
-            "buffer": None,
-            "base": None,
+            "buffers": {},  # (n targets, n subtasks) -> work arrays
         }
         self._mix = mix
         return mix
@@ -473,23 +511,30 @@ class HierarchicalForager:
             if self._z_subtasks is None:
                 self._z_subtasks = np.exp(np.clip(instruction / view.config.temperature, -700, 700))
             tail = self._tails[local] = scaled * self._z_subtasks
-        width = n + size
-        buffer = mix["buffer"]
-        if buffer is None or buffer.size != width:
-            buffer = mix["buffer"] = np.empty(width)
-            mix["base"] = np.zeros(width)
-        base = mix["base"]
-        buffer[:n] = [p / norm * z for p, z in zip(probs, z_targets, strict=True)]
-        buffer[n:] = tail
-        total = buffer.sum()
+        # mass -> hl -> mixed -> mixed / sum -> sample_index, in place in per-shape buffers
+        buffers = mix["buffers"].get((n, size))
+        if buffers is None:
+            width = n + size  # base keeps zeros after the targets (never written there)
+            buffers = (np.empty(width), np.zeros(width), np.empty(width))
+            mix["buffers"][(n, size)] = buffers
+        mass, base, cumulative = buffers
+        mass[:n] = [p / norm * z for p, z in zip(probs, z_targets, strict=True)]
+        mass[n:] = tail
+        total = _sum(mass)
         if total > 0:
-            hl = buffer / total
+            _divide(mass, total, out=mass)  # hl
         else:
-            hl = np.concatenate([row[6], 0 * access])
+            mass[:n] = row[6]
+            mass[n:] = 0 * access
         base[:n] = physical
-        base[n:] = 0.0
-        mixed = base + alphas[2] * hl
-        choice = sample_index(mixed / mixed.sum(), self.rng)
+        _multiply(mass, alphas[2], out=mass)
+        _add(base, mass, out=mass)  # mixed
+        _divide(mass, _sum(mass), out=mass)
+        _cumsum(mass, out=cumulative)
+        target = self.rng.random() * cumulative[-1]
+        choice = int(cumulative.searchsorted(target, side="right"))
+        if choice > n + size - 1:
+            choice = n + size - 1
         if choice >= n:  # a subtask state: activate the higher layer (D.5 step 3)
             self._activate(view, choice - n)
             self.activations += 1

@@ -196,38 +196,52 @@ def play_foragers(
     first_goal: dict[str, int | None] = dict.fromkeys(agents)
     visited = {a: np.zeros(n_states, dtype=bool) for a in agents}
     coverage: dict[int, int | None] = dict.fromkeys(range(len(unique_libraries)))
-    next_checkpoint = 0
+    # Per-agent lookups hoisted out of the loop; one view per library and step (view() is
+    # cached by the library until its version changes, so every forager of a library gets the
+    # same object as before).
+    table = [(a, foragers[a], libraries.get(a), join_at[a], visited[a]) for a in agents]
+    late = max(join_at.values(), default=0)  # after this step nobody waits any more
+    lib_index = {id(lib): i for i, lib in enumerate(unique_libraries)}
+    agent_lib = [(lib_index[id(lib)] if lib is not None else -1) for _, _, lib, _, _ in table]
+    pending_checkpoints = list(checkpoints)
     for step in range(1, steps + 1):
         if not env.agents:
             break
-        views = {a: (libraries[a].view() if libraries.get(a) is not None else None) for a in agents}
+        lib_views = [lib.view() for lib in unique_libraries]
+        views = {
+            a: (lib_views[i] if i >= 0 else None) for a, i in zip(agents, agent_lib, strict=True)
+        }
         actions = {}
-        for a in agents:
-            actions[a] = 0 if step <= join_at[a] else foragers[a].act(observations[a], views[a])
+        if step > late:
+            for a, forager, _, _, _ in table:
+                actions[a] = forager.act(observations[a], views[a])
+        else:
+            for a, forager, _, joins, _ in table:
+                actions[a] = 0 if step <= joins else forager.act(observations[a], views[a])
         observations_next, rewards, _, _, _ = env.step(actions)
-        for a in agents:
-            if step <= join_at[a]:
+        for a, forager, lib, joins, seen in table:
+            if step <= joins:
                 continue
-            experience = foragers[a].observe(
-                observations[a], actions[a], rewards[a], observations_next[a], views[a]
+            reward = rewards[a]
+            experience = forager.observe(
+                observations[a], actions[a], reward, observations_next[a], views[a]
             )
-            state_next = int(observations_next[a])
-            visited[a][state_next] = True
-            if rewards[a] > 0:
+            seen[int(observations_next[a])] = True
+            if reward > 0:
                 goals[a] += 1
                 if first_goal[a] is None:
-                    first_goal[a] = step - join_at[a]
-            if libraries.get(a) is not None:
-                libraries[a].record(a, experience)
+                    first_goal[a] = step - joins
+            if lib is not None:
+                lib.record(a, experience)
         for index, lib in enumerate(unique_libraries):
             lib.commit()
             if coverage[index] is None and lib.n_seen == n_states:
                 coverage[index] = step
         observations = observations_next
-        while next_checkpoint < len(checkpoints) and checkpoints[next_checkpoint] == step:
+        while pending_checkpoints and pending_checkpoints[0] == step:
             for a in agents:
                 goals_at[a].append(goals[a])
-            next_checkpoint += 1
+            pending_checkpoints = pending_checkpoints[1:]
     created, borrowed = {}, {}
     for a in agents:
         lib = libraries.get(a)
