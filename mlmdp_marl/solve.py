@@ -16,7 +16,9 @@ float64 (see ``_log_sweep``); a single-task "auto" solve beyond the threshold go
 
 from __future__ import annotations
 
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,9 +46,11 @@ LOG_TINY = -700.0  # below exp(-700) float64 loses relative accuracy (subnormals
 _ACCEPT_BELOW_SCALE = 450.0  # accepted states lie within exp(-450) of a sweep's scale
 LOG_UNDERFLOW = -745.0  # exp(x) is 0 in float64 below this
 SWEEP_INITIAL_RADIUS = 64  # hops of the first window of the log sweep
-SWEEP_BAND = 120.0  # nats of decay a sweep round aims to accept
+SWEEP_BAND = 30.0  # nats of decay a sweep round aims to accept
 SWEEP_MARGIN = 30.0  # accepted z lie exp(30) above the truncation estimate (relative error < 1e-13)
 _SWEEP_MIN_WINDOW = 4096  # smaller windows grow towards a 450-nat band
+SWEEP_SPLIT_ABOVE = 40_000  # larger windows are solved as two overlapping parts (two threads)
+SWEEP_OVERLAP = 0.25  # each part reaches overlap * radius seed hops into the other one
 
 
 class ConvergenceWarning(UserWarning):
@@ -200,6 +204,7 @@ def solve_desirability(
     factorization: Factorization | None = None,
     method: str = "auto",
     log_space: bool | None = None,
+    threads: int | None = None,
 ) -> LMDPSolution:
     """Solve the linear Bellman equation (E2) of a first-exit LMDP.
 
@@ -216,6 +221,9 @@ def solve_desirability(
             goes straight to the sweep (exact, where BiCGSTAB would only be normwise accurate).
             ``True`` skips the plain solve unless an LU ``factorization`` is given (its solve is
             then the sweep's first round). ``False``: the plain solve only.
+        threads: worker threads of the sweep, which solves the two parts of each large window
+            concurrently (SuperLU releases the GIL); default ``min(2, os.cpu_count())``. The
+            result is bit-identical for any thread count.
 
     Returns:
         LMDPSolution with arrays of shape (n_states,) or (n_states, n_tasks). ``method`` is
@@ -245,7 +253,7 @@ def solve_desirability(
         )
     )
     if straight_to_sweep:
-        log_z = _log_sweep(lmdp, log_boundary)
+        log_z = _log_sweep(lmdp, log_boundary, threads=threads)
         return LMDPSolution(np.exp(log_z), log_z, "sweep", 1, True, lmdp.temperature)
     if factorization is None:
         factorization = factorize(lmdp, method=method)
@@ -270,7 +278,7 @@ def solve_desirability(
     # An LU solve is componentwise exact wherever it did not underflow (M-matrix LU with diagonal
     # pivots: no cancellation), so it serves as the sweep's first round.
     first_round = log_z if factorization.method == "lu" else None
-    log_z = _log_sweep(lmdp, log_boundary, first_round=first_round)
+    log_z = _log_sweep(lmdp, log_boundary, first_round=first_round, threads=threads)
     return LMDPSolution(np.exp(log_z), log_z, "sweep", n_iter, converged, lmdp.temperature)
 
 
@@ -298,8 +306,9 @@ class _SweepGraph:
     """What the sweep needs from ``P``, built once: interior rows and the reverse hop graph.
 
     ``reverse[j, i] = 1`` for each step i -> j of an interior state i (z_i depends on z_j);
-    ``reverse_position[e]`` is where entry e of ``rows`` (the CSR of P with boundary rows emptied
-    and zeros dropped) sits in ``reverse.data``, so that edges into a known state can be closed.
+    ``reverse_position[e]`` is where entry e of ``rows`` (the CSR of P with boundary rows emptied;
+    ``LMDP`` keeps P canonical: sorted, no duplicates, no explicit zeros) sits in
+    ``reverse.data``, so that edges into a known state can be closed.
     """
 
     rows: sp.csr_array
@@ -311,30 +320,33 @@ class _SweepGraph:
     def build(cls, lmdp: LMDP) -> _SweepGraph:
         P = lmdp.passive_dynamics
         n = lmdp.n_states
-        is_interior = np.zeros(n, dtype=bool)
-        is_interior[lmdp.interior_states] = True
-        row_of = np.repeat(np.arange(n), np.diff(P.indptr))
-        keep = is_interior[row_of] & (P.data > 0)
-        src, dst, prob = row_of[keep], P.indices[keep].astype(np.int64), P.data[keep]
-        rows = sp.csr_array((prob, (src, dst)), shape=(n, n))
-        rows.sum_duplicates()
-        src = np.repeat(np.arange(n), np.diff(rows.indptr))
-        dst = rows.indices
-        order = np.lexsort((src, dst))
-        reverse_indptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=n))])
-        reverse = sp.csr_array(
-            (np.ones(src.size), src[order].astype(np.int32), reverse_indptr.astype(np.int32)),
+        counts = np.diff(P.indptr)
+        counts[lmdp.boundary_states] = 0
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        keep, _ = _entry_positions(P.indptr.astype(np.int64), lmdp.interior_states)
+        rows = sp.csr_array((P.data[keep], P.indices[keep], indptr), shape=(n, n))
+        # CSC of ``rows`` = CSR of its transpose; an entry index in the data gives the positions.
+        numbered = sp.csr_array(
+            (np.arange(1, keep.size + 1, dtype=np.float64), rows.indices, rows.indptr),
             shape=(n, n),
+        ).tocsc()
+        position = np.empty(keep.size, dtype=np.int64)
+        position[numbered.data.astype(np.int64) - 1] = np.arange(keep.size)
+        reverse = sp.csr_array(
+            (np.ones(keep.size), numbered.indices, numbered.indptr), shape=(n, n)
         )
-        position = np.empty(src.size, dtype=np.int64)
-        position[order] = np.arange(src.size)
-        return cls(rows, reverse, position, np.bincount(dst, minlength=n))
+        return cls(rows, reverse, position, np.diff(numbered.indptr).astype(np.int64))
 
     def close(self, states: np.ndarray) -> None:
         """Mark ``states`` known: no hop path may pass through them, predecessors updated."""
         positions, _ = _entry_positions(self.rows.indptr, states)
         self.reverse.data[self.reverse_position[positions]] = np.inf
         np.subtract.at(self.unknown_predecessors, self.rows.indices[positions], 1)
+
+
+def _default_threads() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
 
 
 def _log_sweep(
@@ -345,6 +357,9 @@ def _log_sweep(
     initial_radius: int = SWEEP_INITIAL_RADIUS,
     band: float = SWEEP_BAND,
     margin: float = SWEEP_MARGIN,
+    split_above: int | None = SWEEP_SPLIT_ABOVE,
+    overlap: float = SWEEP_OVERLAP,
+    threads: int | None = None,
     record: list | None = None,
 ) -> np.ndarray:
     """Exact log-desirability by a sweep of rescaled, windowed solves, for one task.
@@ -368,9 +383,28 @@ def _log_sweep(
     ``_SWEEP_MIN_WINDOW`` states grow towards a 450-nat band (fewer, still cheap, rounds). Hop
     distances are graph distances, so long-range edges are handled as any other step.
 
+    Split windows (two cores): a window of more than ``split_above`` states is cut into two
+    overlapping parts, solved independently (each LU in its own thread: SuperLU releases the
+    GIL). The frontier seeds are ordered along the frontier by hop distance in the graph of seeds
+    whose nearest-seed regions touch, from a peripheral seed; each window state belongs to its
+    nearest seed, the two cores split the window in half, and each part extends ``overlap *
+    radius`` seed hops into the other core. A part treats every unknown state outside it as
+    absorbing with z = 0; the loss from the states of the other part is bounded per state by a
+    second solve with the same LU, ``h = (I - M R_AA)^-1 M R_AX zhat_X``, where ``zhat(j) =
+    exp(max log m * hops(j))`` bounds z(j) / exp(scale) (a path to the frontier takes at least
+    hops(j) steps; valid when no interior reward is positive, otherwise windows are not split). A
+    state is accepted from its core's part (else from the other part) where its z is at least
+    ``exp(margin)`` above the outer estimate plus h; states near the cut that fail simply stay
+    unknown and fall into the next round's window. The parts, their order, the arithmetic and the
+    acceptance do not depend on ``threads``, so the result is bit-identical for any thread count.
+    A split round that accepts nothing is redone unsplit.
+
     ``first_round``: the log-desirability of an unscaled LU solve over all states (no truncation);
     it replaces the first round when its acceptance level lies above exp(-700).
-    ``record``: if a list, one dict per round (radius, window, accepted, outer estimate, redone).
+    ``split_above``: ``None`` never splits. ``threads``: worker threads for the part solves
+    (default ``min(2, os.cpu_count())``; 1 solves the parts one after the other).
+    ``record``: if a list, one dict per round (radius, window, accepted, outer estimate, parts,
+    redone).
     """
     n = lmdp.n_states
     log_z = np.full(n, -np.inf)
@@ -379,67 +413,189 @@ def _log_sweep(
     known[lmdp.boundary_states] = True
     if known.all():
         return log_z
+    threads = _default_threads() if threads is None else int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1; got {threads}")
     graph = _SweepGraph.build(lmdp)
     indptr, indices, probs = graph.rows.indptr, graph.rows.indices, graph.rows.data
     scaled_reward = lmdp.state_reward / lmdp.temperature
     log_m = np.clip(scaled_reward, -700.0, 700.0)
-    local = np.full(n, -1, dtype=np.int64)
+    log_m_max = float(log_m[lmdp.interior_states].max())
+    can_split = split_above is not None and log_m_max <= 0.0
+    scratch = [np.full(n, -1, dtype=np.int64) for _ in range(2 if can_split else 1)]
     frontier = lmdp.boundary_states[graph.unknown_predecessors[lmdp.boundary_states] > 0]
     radius = max(int(initial_radius), 1)
     n_unknown = n - int(known.sum())
-    while n_unknown:
-        frontier_log = log_z[frontier]
-        finite = np.isfinite(frontier_log)
-        if not finite.any():
-            break  # nothing desirable reachable from the rest: z = 0 there
-        scale = float(frontier_log[finite].max())
-        if first_round is not None and scale - _ACCEPT_BELOW_SCALE >= LOG_TINY:
-            window = np.flatnonzero(~known)
-            log_rel = first_round[window] - scale
-            outer = -np.inf
-            first_round = None
-        else:
-            first_round = None
-            seeds = frontier[frontier_log >= scale + LOG_UNDERFLOW]
-            limit = np.inf if radius >= n else float(radius)
-            distance = csgraph.dijkstra(
-                graph.reverse, directed=True, indices=seeds, limit=limit, min_only=True
-            )
-            window = np.flatnonzero(np.isfinite(distance) & ~known)
-            log_rel, outer = _window_round(
-                window, indptr, indices, probs, known, local, log_z, log_m, scale
-            )
-            if limit == np.inf:
-                # Unbounded: the states left out reach the known set only through frontier
-                # states below exp(scale - 745), which the right-hand side drops as 0 anyway.
+    unsplit_redo = False
+    pool = ThreadPoolExecutor(max_workers=threads) if can_split and threads > 1 else None
+    try:
+        while n_unknown:
+            frontier_log = log_z[frontier]
+            finite = np.isfinite(frontier_log)
+            if not finite.any():
+                break  # nothing desirable reachable from the rest: z = 0 there
+            scale = float(frontier_log[finite].max())
+            parts = None
+            if first_round is not None and scale - _ACCEPT_BELOW_SCALE >= LOG_TINY:
+                window = np.flatnonzero(~known)
+                log_rel = first_round[window] - scale
                 outer = -np.inf
-        threshold = max(outer + margin, -_ACCEPT_BELOW_SCALE)
-        accept = log_rel >= threshold
-        band_reached = -threshold
-        if np.isfinite(outer) and band_reached < band / 2 and window.size < n_unknown:
-            if record is not None:
-                record.append(_round_record(radius, window, accept, outer, scale, redone=True))
-            radius *= 2  # window too small to certify a useful band: enlarge, redo
-            continue
-        if not accept.any():
-            if np.isfinite(outer):
-                radius *= 2
+                certified = np.ones(window.size, dtype=bool)
+                first_round = None
+            else:
+                first_round = None
+                seeds = frontier[frontier_log >= scale + LOG_UNDERFLOW]
+                limit = np.inf if radius >= n else float(radius)
+                split = can_split and limit < np.inf and not unsplit_redo
+                found = csgraph.dijkstra(
+                    graph.reverse,
+                    directed=True,
+                    indices=seeds,
+                    limit=limit,
+                    min_only=True,
+                    return_predecessors=split,
+                )
+                distance = found[0] if split else found
+                window = np.flatnonzero(np.isfinite(distance) & ~known)
+                if split and window.size > split_above:
+                    parts = _split_window(
+                        window, seeds, found[2], indptr, indices, scratch[0], overlap * radius
+                    )
+                if parts is None:
+                    log_rel, outer, log_leak, _ = _window_round(
+                        window, indptr, indices, probs, known, scratch[0], log_z, log_m, scale
+                    )
+                    if limit == np.inf:
+                        # Unbounded: the states left out reach the known set only through frontier
+                        # states below exp(scale - 745), which the right-hand side drops as 0.
+                        outer = -np.inf
+                    certified = log_rel >= outer + log_leak + margin
+                else:
+                    log_rel, outer, certified = _split_round(
+                        window, parts, pool, indptr, indices, probs, known, scratch, log_z,
+                        log_m, scale, distance, log_m_max, margin,
+                    )  # fmt: skip
+            accept = certified & (log_rel >= -_ACCEPT_BELOW_SCALE)
+            n_parts = 1 if parts is None else len(parts)
+            solved = window.size if parts is None else sum(where.size for where, _ in parts)
+            # per-state bounds certify about margin / 2 nats short of the outer layer
+            band_reached = -(outer + margin / 2)
+            if np.isfinite(outer) and band_reached < band / 2 and window.size < n_unknown:
+                if record is not None:
+                    record.append(
+                        _round_record(
+                            radius, window, accept, outer, scale, n_parts, solved, redone=True
+                        )
+                    )
+                radius *= 2  # window too small to certify a useful band: enlarge, redo
                 continue
-            peak = log_rel.max()
-            if not np.isfinite(peak):
-                break
-            accept = log_rel >= peak - 1e-9  # the best-connected states, exact (no truncation)
-        if record is not None:
-            record.append(_round_record(radius, window, accept, outer, scale, redone=False))
-        accepted = window[accept]
-        log_z[accepted] = log_rel[accept] + scale
-        known[accepted] = True
-        n_unknown -= accepted.size
-        graph.close(accepted)
-        candidates = np.concatenate([frontier, accepted])
-        frontier = candidates[graph.unknown_predecessors[candidates] > 0]
-        radius = _next_radius(radius, outer, band, margin, window.size)
+            if not accept.any():
+                if parts is not None:
+                    unsplit_redo = True  # the cut left nothing certified: redo in one piece
+                    continue
+                if np.isfinite(outer):
+                    radius *= 2
+                    continue
+                peak = log_rel.max()
+                if not np.isfinite(peak):
+                    break
+                accept = log_rel >= peak - 1e-9  # the best-connected states, exact (no truncation)
+            unsplit_redo = False
+            if record is not None:
+                record.append(
+                    _round_record(
+                        radius, window, accept, outer, scale, n_parts, solved, redone=False
+                    )
+                )
+            accepted = window[accept]
+            log_z[accepted] = log_rel[accept] + scale
+            known[accepted] = True
+            n_unknown -= accepted.size
+            graph.close(accepted)
+            candidates = np.concatenate([frontier, accepted])
+            frontier = candidates[graph.unknown_predecessors[candidates] > 0]
+            radius = _next_radius(radius, outer, band, margin, window.size)
+    finally:
+        if pool is not None:
+            pool.shutdown()
     return log_z
+
+
+def _split_window(
+    window: np.ndarray,
+    seeds: np.ndarray,
+    sources: np.ndarray,
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    local: np.ndarray,
+    overlap: float,
+) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Two overlapping parts of ``window`` (window positions) and their cores, or ``None``.
+
+    ``sources[s]`` is the nearest seed of state s. Seeds whose regions touch (a step between
+    their window states) are neighbours; a seed's position is its hop distance in that graph from
+    a peripheral seed (double sweep). The cores split the window states in two halves by the
+    position of their seed; each part adds the states within ``overlap`` positions of the cut.
+    ``None`` when the seed graph is not connected or a core would be empty.
+    """
+    size = window.size
+    # number the seeds that are nearest to some window state (others own no region)
+    owners, seed_of = np.unique(sources[window], return_inverse=True)
+    n_seeds = owners.size
+    if n_seeds < 2:
+        return None
+    local[window] = np.arange(size)
+    positions, slot = _entry_positions(indptr, window)
+    target_local = local[indices[positions]]
+    local[window] = -1
+    inside = target_local >= 0
+    a = seed_of[slot[inside]]
+    b = seed_of[target_local[inside]]
+    differ = a != b
+    touching = sp.csr_array(
+        (np.ones(int(differ.sum())), (a[differ], b[differ])), shape=(n_seeds, n_seeds)
+    )
+    hops = csgraph.dijkstra(touching, directed=False, unweighted=True, indices=0)
+    if not np.all(np.isfinite(hops)):
+        return None
+    start = int(np.argmax(hops))
+    position = csgraph.dijkstra(touching, directed=False, unweighted=True, indices=start)
+    state_position = position[seed_of]
+    cut = np.sort(state_position)[size // 2]
+    core_a = state_position < cut
+    if not core_a.any() or core_a.all():
+        return None
+    part_a = np.flatnonzero(state_position < cut + overlap)
+    part_b = np.flatnonzero(state_position >= cut - overlap)
+    return [(part_a, core_a[part_a]), (part_b, ~core_a[part_b])]
+
+
+def _split_round(
+    window, parts, pool, indptr, indices, probs, known, scratch, log_z, log_m, scale,
+    distance, log_m_max, margin,
+):  # fmt: skip
+    """Solve the parts of a split window; log_rel over the window, outer estimate, certified."""
+    in_window = np.zeros(known.size, dtype=bool)
+    in_window[window] = True
+
+    def solve(k: int):
+        part = window[parts[k][0]]
+        return _window_round(
+            part, indptr, indices, probs, known, scratch[k], log_z, log_m, scale,
+            in_window=in_window, distance=distance, log_m_max=log_m_max,
+        )  # fmt: skip
+
+    results = list(pool.map(solve, range(len(parts)))) if pool else [solve(0), solve(1)]
+    outer = max(result[1] for result in results)
+    log_rel = np.full(window.size, -np.inf)
+    certified = np.zeros(window.size, dtype=bool)
+    for own_core in (True, False):  # a state's core part first, then the other part
+        for (where, core), (part_log_rel, _, log_leak, log_cut) in zip(parts, results, strict=True):
+            ok = part_log_rel >= np.logaddexp(outer + log_leak, log_cut) + margin
+            take = (core == own_core) & ~certified[where] & (ok | own_core)
+            log_rel[where[take]] = part_log_rel[take]
+            certified[where[take & ok]] = True
+    return log_rel, outer, certified
 
 
 def _window_round(
@@ -452,11 +608,18 @@ def _window_round(
     log_z: np.ndarray,
     log_m: np.ndarray,
     scale: float,
-) -> tuple[np.ndarray, float]:
+    *,
+    in_window: np.ndarray | None = None,
+    distance: np.ndarray | None = None,
+    log_m_max: float = 0.0,
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray | None]:
     """One rescaled solve on ``window``: log(z / exp(scale)) there, and the outer-layer estimate.
 
     The estimate is the largest ``log z(i) - log(m_i p(j|i))`` over steps i -> j leaving the
-    window to unknown states (``-inf`` when there are none), relative to the scale.
+    window to unknown states (``-inf`` when there are none), relative to the scale. For a part of
+    a split window (``in_window`` marks the whole window), steps to the rest of the window are
+    left out of the estimate; instead the third value is log h, the bound of what they carry
+    (``zhat(j) = exp(log_m_max * distance[j])``, see :func:`_log_sweep`); otherwise ``None``.
     """
     size = window.size
     local[window] = np.arange(size)
@@ -468,6 +631,9 @@ def _window_round(
     inside = target_local >= 0
     to_known = known[target]
     beyond = ~inside & ~to_known
+    if in_window is not None:
+        to_cut = beyond & in_window[target]
+        beyond &= ~to_cut
     m = np.exp(log_m[window])
     system = sp.csc_array(
         (
@@ -481,20 +647,29 @@ def _window_round(
     )
     drive = np.exp(log_z[target[to_known]] - scale) * p[to_known]
     rhs = m * np.bincount(slot[to_known], weights=drive, minlength=size)
+    columns = [rhs, m * np.bincount(slot[beyond], weights=p[beyond], minlength=size)]
+    if in_window is not None:
+        bound = np.exp(np.maximum(log_m_max * distance[target[to_cut]], LOG_UNDERFLOW)) * p[to_cut]
+        columns.append(m * np.bincount(slot[to_cut], weights=bound, minlength=size))
     lu = spla.splu(
         system,
         permc_spec="MMD_AT_PLUS_A",
         diag_pivot_thresh=0.0,
         options={"SymmetricMode": True},
     )
+    solution = lu.solve(np.column_stack(columns))
+    del lu
     with np.errstate(divide="ignore"):
-        log_rel = np.log(np.maximum(lu.solve(rhs), 0.0))
+        logs = np.log(np.maximum(solution, 0.0))
+    log_rel, log_leak = logs[:, 0], logs[:, 1]
+    log_cut = logs[:, 2] if in_window is not None else None
+    with np.errstate(divide="ignore"):
         if beyond.any():
             edge_slot = slot[beyond]
             outer = float(np.max(log_rel[edge_slot] - log_m[window[edge_slot]] - np.log(p[beyond])))
         else:
             outer = -np.inf
-    return log_rel, outer
+    return log_rel, outer, log_leak, log_cut
 
 
 def _next_radius(radius: int, outer: float, band: float, margin: float, window_size: int) -> int:
@@ -502,19 +677,21 @@ def _next_radius(radius: int, outer: float, band: float, margin: float, window_s
     if not np.isfinite(outer) or outer >= 0:
         return radius
     per_hop = -outer / radius
-    target = (band + margin) / per_hop
+    target = (band + margin / 2) / per_hop
     if window_size < _SWEEP_MIN_WINDOW:
         target = max(target, min(2 * radius, (_ACCEPT_BELOW_SCALE + margin) / per_hop))
     return int(np.clip(np.ceil(target), max(radius // 2, 1), 4 * radius))
 
 
-def _round_record(radius, window, accept, outer, scale, *, redone: bool) -> dict:
+def _round_record(radius, window, accept, outer, scale, parts, solved, *, redone: bool) -> dict:
     return {
         "radius": radius,
         "window": int(window.size),
         "accepted": int(np.count_nonzero(accept)),
         "outer": outer,
         "scale": scale,
+        "parts": parts,
+        "solved": int(solved),
         "redone": redone,
     }
 
