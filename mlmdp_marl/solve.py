@@ -333,8 +333,14 @@ class _SweepGraph:
         ).tocsc()
         position = np.empty(keep.size, dtype=np.int64)
         position[numbered.data.astype(np.int64) - 1] = np.arange(keep.size)
+        index_type = np.int32 if max(n, keep.size) < 2**31 else np.int64  # csgraph's own type
         reverse = sp.csr_array(
-            (np.ones(keep.size), numbered.indices, numbered.indptr), shape=(n, n)
+            (
+                np.ones(keep.size),
+                numbered.indices.astype(index_type),
+                numbered.indptr.astype(index_type),
+            ),
+            shape=(n, n),
         )
         return cls(rows, reverse, position, np.diff(numbered.indptr).astype(np.int64))
 
@@ -561,7 +567,7 @@ def _split_window(
     start = int(np.argmax(hops))
     position = csgraph.dijkstra(touching, directed=False, unweighted=True, indices=start)
     state_position = position[seed_of]
-    cut = np.sort(state_position)[size // 2]
+    cut = np.partition(state_position, size // 2)[size // 2]
     core_a = state_position < cut
     if not core_a.any() or core_a.all():
         return None
