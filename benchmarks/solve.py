@@ -87,19 +87,23 @@ class Meter:
         repeats = self.repeats if repeats is None else repeats
         rss_before = _status_kib("VmRSS")
         self.peak_reset &= _reset_peak()
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         result = fn()
         times = [time.perf_counter() - start]
+        cpu_times = [time.process_time() - cpu_start]
         hwm = _status_kib("VmHWM")
         for _ in range(repeats - 1):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             result = fn()
             times.append(time.perf_counter() - start)
+            cpu_times.append(time.process_time() - cpu_start)
         row = {
             "case": self.case,
             "phase": phase,
             "best_s": min(times),
             "times_s": times,
+            "cpu_s": cpu_times,
+            "best_cpu_s": min(cpu_times),
             "peak_mib": (hwm - self.idle_kib) / 1024.0,
             "call_peak_mib": (hwm - rss_before) / 1024.0,
             "rss_before_mib": (rss_before - self.idle_kib) / 1024.0,
@@ -304,6 +308,15 @@ def case_grid1000_auto(meter: Meter) -> None:
     )
     meter.rows[-1]["n_iter"] = plain.n_iter
     meter.rows[-1]["fact_plus_solve_s"] = meter.rows[-2]["best_s"] + meter.rows[-1]["best_s"]
+    one_thread = meter.run(
+        "end-to-end (threads=1)",
+        lambda: solve_desirability(lmdp, threads=1),
+        n=n,
+        rhs=1,
+        method="auto (sweep)",
+        repeats=2,
+    )
+    meter.rows[-1]["show_cpu"] = True
     solution = meter.run(
         "end-to-end",
         lambda: solve_desirability(lmdp),
@@ -313,8 +326,12 @@ def case_grid1000_auto(meter: Meter) -> None:
         ours=True,
         repeats=3,
     )
+    meter.rows[-1]["show_cpu"] = True
     meter.rows[-1]["log10_span"] = _log10_span(solution.log_desirability)
-    meter.rows[-2].update(_accuracy(plain.log_desirability, solution.log_desirability))
+    meter.rows[-1]["bit_identical_to_1_thread"] = bool(
+        np.array_equal(solution.log_desirability, one_thread.log_desirability)
+    )
+    meter.rows[-3].update(_accuracy(plain.log_desirability, solution.log_desirability))
 
 
 def case_grid1000_lu(meter: Meter) -> None:
@@ -475,6 +492,10 @@ def _format_table(rows: list[dict]) -> str:
         notes = []
         if "fact_plus_solve_s" in r:
             notes.append(f"fact+solve {1e3 * r['fact_plus_solve_s']:.1f} ms")
+        if r.get("show_cpu"):
+            notes.append(f"cpu {r['best_cpu_s']:.2f} s")
+        if "bit_identical_to_1_thread" in r:
+            notes.append(f"= 1 thread bit for bit: {r['bit_identical_to_1_thread']}")
         if "n_iter" in r and r["method"] == "iterative":
             notes.append(f"{r['n_iter']} it")
         if "accurate_share" in r:
