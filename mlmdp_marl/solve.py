@@ -47,7 +47,7 @@ _ACCEPT_BELOW_SCALE = 450.0  # accepted states lie within exp(-450) of a sweep's
 LOG_UNDERFLOW = -745.0  # exp(x) is 0 in float64 below this
 SWEEP_INITIAL_RADIUS = 64  # hops of the first window of the log sweep
 SWEEP_BAND = 30.0  # nats of decay a sweep round aims to accept
-SWEEP_MARGIN = 30.0  # accepted z lie exp(30) above the truncation estimate (relative error < 1e-13)
+SWEEP_MARGIN = 30.0  # accepted z lie exp(30) above the per-state truncation bound (< 1e-13)
 _SWEEP_MIN_WINDOW = 4096  # smaller windows grow towards a 450-nat band
 SWEEP_SPLIT_ABOVE = 40_000  # larger windows are solved as two overlapping parts (two threads)
 SWEEP_OVERLAP = 0.25  # each part reaches overlap * radius seed hops into the other one
@@ -378,11 +378,15 @@ def _log_sweep(
     known values (exact by the strong Markov property) and the unknown states beyond W are
     absorbing with z = 0. The truncation lowers z in W by at most the largest z beyond W, which is
     estimated from W's outer layer: ``z(j) <= z(i) / (m_i p(j|i))`` for each step i -> j leaving
-    W. States whose rescaled z is at least ``exp(margin)`` above that estimate, and at least
-    exp(-450) (so that float64 is exact there: the LU of the M-matrix does not cancel, and paths
-    through states that underflow in W carry less than exp(-250) of their weight), join K.
+    W. Per state, the loss is at most ``exp(outer) h(i)``, where ``h = (I - M R_WW)^-1 M R_WU 1``
+    (the discounted chance of leaving W to an unknown state) comes from a second right-hand side
+    of the same LU. States whose rescaled z is at least ``exp(margin)`` above that bound, and at
+    least exp(-450) (so that float64 is exact there: the LU of the M-matrix does not cancel, and
+    paths through states that underflow in W carry less than exp(-250) of their weight), join K.
+    Since h also decays towards the outer layer, about the last ``margin / 2`` nats of a window
+    stay unknown (a global bound would leave ``margin``).
 
-    The radius adapts so that a window spans about ``band + margin`` nats of decay beyond the
+    The radius adapts so that a window spans about ``band + margin / 2`` nats of decay beyond the
     frontier: windows are thin bands, and on a grid each LU has quasi-1-D fill. A window whose
     outer layer is too close to the scale to accept a band of ``band / 2`` nats is detected a
     posteriori; the radius is doubled and the round redone. Windows that hold fewer than
