@@ -295,10 +295,16 @@ class LayerModel:
         """Z_copies as a dense read-only (n, n) array, computed once per model and shared.
 
         For small layers (tests, diagnostics, a forager's dense fast path): the library itself
-        never calls it; its NMF uses the sparse :func:`copy_basis_target`.
+        never calls it; its NMF uses the sparse :func:`copy_basis_target`. Entries below
+        ``DENSE_FLOOR`` are stored as 0: with weights kept above exp(-300) of the forager's own
+        desirability (agents.hierarchical), products above the subnormal range are what
+        matters, and subnormal operands made each Z w product several times slower.
+        :func:`dense_copy_basis` keeps every entry.
         """
         if "dense" not in self._cache:
-            self._cache["dense"] = read_only(dense_copy_basis(self))
+            basis = dense_copy_basis(self)
+            basis = np.where(basis < DENSE_FLOOR, 0.0, basis)
+            self._cache["dense"] = read_only(basis)
         return self._cache["dense"]
 
 
@@ -489,27 +495,60 @@ def subtask_basis(model: LayerModel, factors: FactorPair, config: OnlineConfig) 
     return np.maximum(_solve_augmented(weighted, m[:, None] * into_subtasks), 0.0)
 
 
-def grow_factors(factors: FactorPair | None, n_states: int, n_subtasks: int) -> FactorPair:
+DENSE_FLOOR = 1e-170
+"""Entries of the cached dense copy basis below this are 0 (:meth:`LayerModel.dense_basis`)."""
+
+BIRTH_BOOST = 2.0
+"""Factor on a new subtask's birth block in its first column of D (see :func:`grow_factors`)."""
+
+
+def grow_factors(
+    factors: FactorPair | None,
+    n_states: int,
+    n_subtasks: int,
+    *,
+    birth_block: int | None = None,
+) -> FactorPair:
     """Extend factors to ``n_states`` rows and ``n_subtasks`` columns (SEED 3.1; F.3).
 
     New state rows of D are the per-column mean (new columns of W the per-row mean); a new
     subtask column of D is the mean of D's columns and a new row of W the mean of W's rows; the
     very first factors are all ones ("small uniform default values").
+
+    ``birth_block`` (k^l of the layer; None: off): subtask j is born when the layer reaches
+    (j + 1) k^l states, so rows [j k^l, (j + 1) k^l) (states in discovery order) are the ones
+    whose discovery created it; its new column is multiplied by ``BIRTH_BOOST`` there. Without
+    this, subtasks born from identical columns stay identical: the multiplicative updates (E21)
+    keep equal columns equal, and with the mean rule every subtask born while all others are
+    equal (the first ones, or several born between two refinements) is a duplicate (3 of 20 on
+    the 20-room task).
     """
-    if factors is None or factors.n_subtasks == 0:
+    first = factors is None or factors.n_subtasks == 0
+    if first:
         if n_subtasks == 0:
             return FactorPair(np.zeros((n_states, 0)), np.zeros((0, n_states)))
-        return FactorPair(np.ones((n_states, n_subtasks)), np.ones((n_subtasks, n_states)))
-    D, W = factors.subtask_factor, factors.mixing_factor
-    old_states, old_subtasks = D.shape
-    if n_states < old_states or n_subtasks < old_subtasks:
-        raise ValueError("factors only grow")
-    D = np.vstack([D, np.tile(D.mean(axis=0), (n_states - old_states, 1))])
-    W = np.hstack([W, np.tile(W.mean(axis=1, keepdims=True), (1, n_states - old_states))])
-    if n_subtasks > old_subtasks:
-        extra = n_subtasks - old_subtasks
-        D = np.hstack([D, np.tile(D.mean(axis=1, keepdims=True), (1, extra))])
-        W = np.vstack([W, np.tile(W.mean(axis=0), (extra, 1))])
+        D, W = np.ones((n_states, n_subtasks)), np.ones((n_subtasks, n_states))
+        old_subtasks = 0
+    else:
+        D, W = factors.subtask_factor, factors.mixing_factor
+        old_states, old_subtasks = D.shape
+        if n_states < old_states or n_subtasks < old_subtasks:
+            raise ValueError("factors only grow")
+        D = np.vstack([D, np.tile(D.mean(axis=0), (n_states - old_states, 1))])
+        W = np.hstack([W, np.tile(W.mean(axis=1, keepdims=True), (1, n_states - old_states))])
+        if n_subtasks > old_subtasks:
+            extra = n_subtasks - old_subtasks
+            D = np.hstack([D, np.tile(D.mean(axis=1, keepdims=True), (1, extra))])
+            W = np.vstack([W, np.tile(W.mean(axis=0), (extra, 1))])
+    if birth_block is not None and n_subtasks > old_subtasks:
+        if (
+            isinstance(birth_block, bool)
+            or not isinstance(birth_block, (int, np.integer))
+            or birth_block < 1
+        ):
+            raise ValueError(f"birth_block must be an integer >= 1 or None; got {birth_block!r}")
+        for j in range(old_subtasks, n_subtasks):
+            D[j * birth_block : (j + 1) * birth_block, j] *= BIRTH_BOOST
     return FactorPair(D, W)
 
 

@@ -443,7 +443,12 @@ class SharedTaskLibrary:
                 n_sub = factors.n_subtasks
             else:
                 n_sub = self._subtask_counts[layer]
-                factors = grow_factors(self._factors[layer], model.n_interior, n_sub)
+                factors = grow_factors(
+                    self._factors[layer],
+                    model.n_interior,
+                    n_sub,
+                    birth_block=self.config.genesis_factors[layer],
+                )
                 self._factors[layer] = factors
                 if n_sub < 1:
                     break

@@ -13,6 +13,7 @@ from envs.layout import GridLayout
 from mlmdp_marl import LMDP
 from mlmdp_marl.hierarchy import augment_layer, first_exit_flows, higher_layer_lmdp
 from mlmdp_marl.online import (
+    BIRTH_BOOST,
     FactorPair,
     OnlineConfig,
     access_matrix,
@@ -240,8 +241,12 @@ def test_rows_of_every_layer_and_the_frontier_sum_to_one_after_every_commit() ->
             layers_seen.add(index)
         with_subtasks = [f for f in view.factors if f.n_subtasks]
         if with_subtasks and not first_factors_seen:
-            first_factors_seen = True  # F.3: the very first factors are all ones
-            assert np.all(with_subtasks[0].subtask_factor == 1.0)
+            first_factors_seen = True  # F.3: the very first factors are all ones ...
+            D = with_subtasks[0].subtask_factor
+            expected = np.ones(D.shape)
+            for j in range(D.shape[1]):  # ... but for each subtask's birth block (grow_factors)
+                expected[j * 3 : (j + 1) * 3, j] = BIRTH_BOOST
+            np.testing.assert_array_equal(D, expected)
             assert np.all(with_subtasks[0].mixing_factor == 1.0)
         for layer, f in enumerate(view.factors):
             assert f.subtask_factor.shape == (view.layers[layer].n_interior, f.n_subtasks)
@@ -466,3 +471,35 @@ def test_online_config_round_trips_and_normalises() -> None:
         OnlineConfig.from_dict({**GOOD.to_dict(), "bogus": 1})
     with pytest.raises(AttributeError):
         cfg.temperature = 2.0
+
+
+def test_grow_factors_boosts_each_new_subtask_on_its_birth_block() -> None:
+    first = grow_factors(None, 7, 2, birth_block=3)
+    expected = np.ones((7, 2))
+    expected[0:3, 0] = expected[3:6, 1] = BIRTH_BOOST
+    np.testing.assert_array_equal(first.subtask_factor, expected)
+    np.testing.assert_array_equal(first.mixing_factor, np.ones((2, 7)))
+    grown = grow_factors(first, 10, 3, birth_block=3)  # subtask 2 was born by rows 6..8
+    mean_column = first.subtask_factor.mean(axis=1)
+    assert grown.subtask_factor[0, 2] == pytest.approx(mean_column[0])
+    assert grown.subtask_factor[6, 2] == pytest.approx(BIRTH_BOOST * first.subtask_factor[6].mean())
+    np.testing.assert_array_equal(grown.subtask_factor[:7, :2], first.subtask_factor)
+    unchanged = grow_factors(first, 9, 2, birth_block=3)  # no new subtask: no boost
+    np.testing.assert_array_equal(unchanged.subtask_factor[:7], first.subtask_factor)
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="birth_block"):
+            grow_factors(None, 7, 2, birth_block=bad)
+
+
+def test_online_subtasks_are_never_duplicates() -> None:
+    """With the mean rule alone, subtasks born while the others are equal stay equal forever."""
+    env = rooms_env(n_agents=1)
+    passive, moves, agents = env_tables(env)
+    library = SharedTaskLibrary(passive, moves, OnlineConfig(genesis_factors=(5, 3)), agents=agents)
+    stream = random_walk_stream(passive, agents, env.unwrapped.layout.state_of(1, 5), 2000, 4)
+    for step in stream:
+        feed(library, [step])
+    D = np.asarray(library.view().factors[0].subtask_factor)
+    assert D.shape[1] >= 4
+    gaps = [np.abs(D[:, i] - D[:, j]).max() for i in range(D.shape[1]) for j in range(i)]
+    assert min(gaps) > 1e-6 * D.max()

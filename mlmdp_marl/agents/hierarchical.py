@@ -22,6 +22,7 @@ the hierarchical component a_hl driven by the instruction (E17) of an activated 
 from __future__ import annotations
 
 from bisect import bisect_right
+from collections.abc import Callable
 from math import isfinite
 
 import numpy as np
@@ -62,6 +63,76 @@ def _draw(weights: list, rng: np.random.Generator) -> int:
     return index if index < last else last
 
 
+LOG_TOP = 709.0
+"""Largest log copy weight after a shift (exp(709) < float64's max)."""
+LOW_DESIRABILITY = 1e-100
+"""Below this, the desirability at the forager's own state is brought back to 1 (_in_range)."""
+FLUSH_NATS = 80.0
+"""Copy weights below exp(-80) of the forager's own desirability are set to 0 (_in_range)."""
+
+
+def _in_range(
+    log_weights: np.ndarray,
+    solve: Callable[[np.ndarray, float], np.ndarray],
+    here: int,
+    near_max: float,
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Copy weights whose desirability is in floating-point range at the forager's state.
+
+    z = Z w is linear in the copy weights, so multiplying every weight (and the frontier's
+    desirability) by one factor exp(shift) changes no policy: a = p z / G[z]. With the weights
+    normalised at their global maximum (E22, spec I.4), a forager far, in nats, from the most
+    desirable copies sees z below 1e-300 or 0 around it (on 100 rooms, z ~ 1e-310 at the
+    forager) and its policy turns to noise. So when z at ``here`` is below
+    ``LOW_DESIRABILITY`` the weights are shifted up: to bring z there to 1, but never past
+    exp(LOG_TOP) for the largest weight; if z there was 0, the largest weight is put at
+    exp(LOG_TOP) and z solved again; if it is still 0, the weights are shifted by
+    ``-near_max`` (the forager's own subtask's largest log weight) and clipped at exp(LOG_TOP)
+    (only then does the shift change the policy: copies more than ~1,400 nats above the
+    forager's own look equally desirable). Last, weights below exp(-FLUSH_NATS) of z at
+    ``here`` are set to 0: they change z near the forager by less than that factor, and they
+    kept the products of Z w in the subnormal range (several times slower).
+
+    Args:
+        log_weights: log copy weights, shape (n,).
+        solve: ``solve(weights, frontier_scale)`` -> z, shape (n,).
+        here: the forager's state (local index).
+        near_max: the largest log weight of the forager's own subtask.
+
+    Returns:
+        (log weights, frontier scale = exp(shift) clipped at exp(LOG_TOP), z).
+    """
+    z = solve(np.exp(log_weights), 1.0)
+    value = float(z[here])
+    shift = 0.0
+    log_z_here = float(np.log(value)) if value > 0 else 0.0  # after the shift
+    if value < LOW_DESIRABILITY:
+        finite = log_weights[np.isfinite(log_weights)]
+        top = float(finite.max()) if finite.size else 0.0
+        if value > 0:
+            shift = min(-float(np.log(value)), LOG_TOP - top)
+            log_z_here += shift
+        else:
+            shift = LOG_TOP - top
+            z = solve(np.exp(log_weights + shift), float(np.exp(min(shift, LOG_TOP))))
+            value = float(z[here])
+            if value > 0:
+                log_z_here = float(np.log(value))
+            elif np.isfinite(near_max):
+                shift = -float(near_max)  # the forager's best own copy at weight 1
+                log_z_here = 0.0
+    floor = log_z_here - FLUSH_NATS
+    shifted = np.minimum(log_weights + shift, LOG_TOP) if shift else log_weights
+    flush = shifted < floor
+    if shift == 0.0 and not flush.any():
+        return log_weights, 1.0, z
+    if shifted is log_weights:
+        shifted = shifted.copy()
+    shifted[flush] = -np.inf
+    scale = float(np.exp(min(shift, LOG_TOP)))
+    return shifted, scale, solve(np.exp(shifted), scale)
+
+
 class HierarchicalForager:
     """An LMDP forager using the online hierarchy of a shared library.
 
@@ -99,6 +170,9 @@ class HierarchicalForager:
         self._hl_desirability: np.ndarray | None = None
         self.activations = 0
         self._stale = False
+        self._here = 0  # the state at the last recomposition: the reference of _in_range
+        self._frontier_scale = 1.0  # exp(shift) of the base copy weights (see _in_range)
+        self._higher_scale = 1.0  # the same at layer 1 (mixture form's activation)
         self._base_stamp: tuple | None = None
         self._base_age = 0
         self._dense: np.ndarray | None = None
@@ -172,9 +246,10 @@ class HierarchicalForager:
                 return int(actions[sample_index(row[6], self.rng)])
             return actions[_draw(probs, self.rng)]
         if view.version != self._version or self._since_refresh >= self._interval:
+            self._here = state
             self._refresh(view)
         if self._stale:
-            self._desirability = layer_desirability(view.layers[0], self._weights)
+            self._desirability = self._base_desirability(view.layers[0])
             self._stale = False
         if n > _FAST_ROW:
             return self._act_arrays(view, state)
@@ -350,22 +425,73 @@ class HierarchicalForager:
         use_weights_form = cfg.hierarchy == "weights" and self.condition in ("hier", "online")
         if use_weights_form:
             log_w = log_w + self._instruction_log_factor(view, counts)
-        self._weights = np.exp(log_w)
-        if self._dense is not None:
-            self._desirability = self._dense @ self._weights + base.frontier_desirability
+        self._frontier_scale = 1.0
+        here = int(view.local_index[self._here])
+        if here >= 0:
+
+            def solve(weights: np.ndarray, scale: float) -> np.ndarray:
+                self._weights, self._frontier_scale = weights, scale
+                return self._base_desirability(base)
+
+            log_w, self._frontier_scale, z = _in_range(
+                log_w, solve, here, self._near_max(view, log_w, here)
+            )
+            self._weights = np.exp(log_w)
+            self._desirability = z
         else:
-            self._desirability = layer_desirability(base, self._weights)
+            self._weights = np.exp(log_w)
+            self._desirability = self._base_desirability(base)
         self._stale = False
         self._instruction = None
         self._hl_desirability = None
 
+    def _base_desirability(self, base: object) -> np.ndarray:
+        """z = Z w + s z_frontier at the base layer, s = exp(shift) of the weights (_in_range)."""
+        if self._dense is not None:
+            return self._dense @ self._weights + self._frontier_scale * base.frontier_desirability
+        z = layer_desirability(base, self._weights)
+        if self._frontier_scale != 1.0:
+            z = z + (self._frontier_scale - 1.0) * base.frontier_desirability
+        return z
+
+    @staticmethod
+    def _near_max(view: object, log_w: np.ndarray, here: int) -> float:
+        """The largest log copy weight of the subtask the forager's state belongs to most."""
+        membership = view.membership[0] if view.membership else None
+        if membership is None or membership.shape[1] == 0 or membership.shape[0] != log_w.size:
+            return float(log_w[here])
+        column = membership[:, int(np.argmax(membership[here]))]
+        pool = log_w[column >= 0.5 * column.max()]
+        finite = pool[np.isfinite(pool)]
+        return float(finite.max()) if finite.size else float(log_w[here])
+
+    def _higher_positions(self, view: object) -> list[int | None]:
+        """This forager's most likely state at every layer (soft occupancy, top = argmax)."""
+        local = int(view.local_index[self._here])
+        positions: list[int | None] = [local if local >= 0 else None]
+        p = None
+        for layer in range(1, len(view.layers)):
+            occupancy = view.occupancy[layer - 1]
+            if p is None:
+                p = occupancy[local] if local >= 0 else occupancy.sum(axis=0)
+            else:
+                p = p @ occupancy
+            positions.append(int(np.argmax(p)) if p.size and p.max() > 0 else None)
+        return positions
+
     def _higher_desirabilities(self, view: object, counts: np.ndarray) -> list[np.ndarray | None]:
-        """u^l for every layer l >= 1, top-down (weights form at every layer, spec I.4)."""
+        """u^l for every layer l >= 1, top-down (weights form at every layer, spec I.4).
+
+        Each layer's copy weights are shifted so that the forager's own state there has weight
+        one (:func:`_in_range`): u is then relative to the forager's position, and rooms far from
+        it cannot underflow the part of u that the forager's next steps depend on.
+        """
         cfg = view.config
         layers = view.layers
         occupancy = [counts]
         for layer in range(1, len(layers)):
             occupancy.append(view.occupancy[layer - 1].T @ occupancy[layer - 1])
+        positions = self._higher_positions(view)
         u: list[np.ndarray | None] = [None] * len(layers)
         for layer in range(len(layers) - 1, 0, -1):
             model = layers[layer]
@@ -378,17 +504,35 @@ class HierarchicalForager:
                 log_w = log_w + self._composed_log_factor(
                     view.membership[layer], u[layer + 1], cfg.instruction_sharpness
                 )
-            u[layer] = layer_desirability(model, np.exp(log_w))
+            here = positions[layer]
+            scale = 1.0
+            if here is None:
+                z = layer_desirability(model, np.exp(log_w))
+            else:
+
+                def solve(weights: np.ndarray, factor: float, model=model) -> np.ndarray:
+                    z = layer_desirability(model, weights)
+                    return z + (factor - 1.0) * model.frontier_desirability if factor != 1 else z
+
+                log_w, scale, z = _in_range(log_w, solve, here, float(log_w[here]))
+            u[layer] = z
+            if layer == 1:
+                self._higher_scale = scale
         return u
 
     @staticmethod
     def _composed_log_factor(membership: np.ndarray, upper: np.ndarray, kappa: float):
+        """kappa log(D u / max D u) per lower state (spec I.4), <= 0.
+
+        Not floored near exp(-700): far rooms keep their order (_in_range brings the part near
+        the forager back into range); only a zero drive is floored, at -1e5.
+        """
         drive = membership @ upper
         peak = drive.max() if drive.size else 0.0
         if not peak > 0:
             return np.zeros(membership.shape[0])
         with np.errstate(divide="ignore"):
-            return kappa * np.maximum(np.log(drive / peak), -700.0 / max(kappa, 1.0))
+            return kappa * np.maximum(np.log(drive / peak), -1e5 / max(kappa, 1.0))
 
     def _instruction_log_factor(self, view: object, counts: np.ndarray) -> np.ndarray:
         if len(view.layers) < 2 or view.n_subtasks(0) < 2:
@@ -425,7 +569,11 @@ class HierarchicalForager:
         local = view.local_index[targets]
         cfg = view.config
         sharpness = 0.0 if self.condition == "hier" else cfg.novelty_sharpness
-        frontier = cfg.frontier_optimism * np.exp(-sharpness * self._counts(view)[targets])
+        frontier = (
+            cfg.frontier_optimism
+            * self._frontier_scale
+            * np.exp(-sharpness * self._counts(view)[targets])
+        )
         if self._desirability.size == 0:
             return frontier
         return np.where(local >= 0, self._desirability[np.maximum(local, 0)], frontier)
@@ -598,7 +746,9 @@ class HierarchicalForager:
         u = self._higher_desirabilities(view, counts)[1]
         passive = np.asarray(higher.interior_dynamics)[subtask]
         frontier = higher.frontier_mass[subtask]
-        weights = np.concatenate([passive * u, [frontier * cfg.frontier_optimism]])
+        weights = np.concatenate(
+            [passive * u, [frontier * cfg.frontier_optimism * self._higher_scale]]
+        )
         controlled = weights / weights.sum() if weights.sum() > 0 else np.append(passive, frontier)
         instruction = cfg.instruction_scale * (controlled[:-1] - passive)
         self._instruction = instruction
