@@ -124,6 +124,10 @@ class SharedTaskLibrary:
         move_table: int array (n_states, n_actions), the next state of each action.
         config: OnlineConfig.
         agents: the forager ids allowed to record (more may join later via :meth:`join`).
+        subtask_rooms: optional int array (n_states,) of room labels (>= 0). Given, the layer-0
+            subtasks are the rooms (one is born when a forager first sees a state of its room;
+            D is the room membership, never refined by NMF) instead of NMF factors born every
+            k^0 states: the "NMF versus given rooms" ablation. Layers above are as usual.
 
     Raises:
         TypeError, ValueError: on malformed dynamics, tables or agent ids.
@@ -136,6 +140,7 @@ class SharedTaskLibrary:
         config: OnlineConfig | None = None,
         *,
         agents: list[str] | tuple[str, ...] = (),
+        subtask_rooms: object = None,
     ) -> None:
         if not isinstance(passive_dynamics, (sp.sparray, sp.spmatrix)):
             raise TypeError(
@@ -160,6 +165,19 @@ class SharedTaskLibrary:
         config = OnlineConfig() if config is None else config
         if not isinstance(config, OnlineConfig):
             raise TypeError(f"config must be an OnlineConfig; got {type(config).__name__}")
+        if subtask_rooms is not None:
+            rooms = np.asarray(subtask_rooms)
+            if (
+                rooms.shape != (n,)
+                or not np.issubdtype(rooms.dtype, np.integer)
+                or (rooms.size and rooms.min() < 0)
+            ):
+                raise ValueError(
+                    f"subtask_rooms must be non-negative integer room labels of shape ({n},); "
+                    f"got {rooms.dtype} {rooms.shape}"
+                )
+            subtask_rooms = read_only(rooms.astype(np.int64))
+        self._rooms: np.ndarray | None = subtask_rooms
         self._passive = P
         self._moves = moves.astype(np.int64)
         self.config = config
@@ -207,6 +225,7 @@ class SharedTaskLibrary:
         self._genesis_counter = [0] * (n_layers - 1)
         self._creators: list[list[str]] = [[] for _ in range(n_layers - 1)]
         self._users: list[set[str]] = []  # per layer-0 subtask
+        self._room_order: list[int] = []  # given rooms (subtask_rooms): labels in birth order
         self._factors: list[FactorPair | None] = [None] * (n_layers - 1)
         # per layer with factors: (target digest, factor shape, stalled) of its last refinement
         self._nmf_memo: list[tuple[str, tuple[int, int], bool] | None] = [None] * (n_layers - 1)
@@ -354,7 +373,7 @@ class SharedTaskLibrary:
             if not self._is_seen[state]:
                 self._is_seen[state] = 1
                 self._seen.append(state)
-                self._count_new(0, agent)
+                self._count_new(0, agent, state)
                 changed = True
         target = int(experience.state_next)
         self._shared_counts[target] += 1.0
@@ -367,12 +386,24 @@ class SharedTaskLibrary:
                 self._users[subtask].add(agent)
         return changed
 
-    def _count_new(self, layer: int, agent: str) -> None:
-        """A state was added to ``layer``: subtask genesis every k^l new states (F.2)."""
+    def _count_new(self, layer: int, agent: str, state: int | None = None) -> None:
+        """A state was added to ``layer``: subtask genesis every k^l new states (F.2).
+
+        With ``subtask_rooms``, a layer-0 subtask is born instead when a state of a room not
+        seen before is seen (the NMF-versus-given-rooms ablation).
+        """
         if layer >= len(self._genesis_counter):
             return
-        self._genesis_counter[layer] += 1
-        if self._genesis_counter[layer] >= self.config.genesis_factors[layer]:
+        if layer == 0 and self._rooms is not None:
+            label = int(self._rooms[state])
+            if label in self._room_order:
+                return
+            self._room_order.append(label)
+            born = True
+        else:
+            self._genesis_counter[layer] += 1
+            born = self._genesis_counter[layer] >= self.config.genesis_factors[layer]
+        if born:
             self._genesis_counter[layer] = 0
             self._subtask_counts[layer] += 1
             self._creators[layer].append(agent)
@@ -386,6 +417,15 @@ class SharedTaskLibrary:
         base = build_base_layer(self._passive, np.array(self._seen, dtype=np.int64), self.config)
         self._last_rebuild = self._step
         self._build_higher([base])
+
+    def _room_factors(self, model: LayerModel) -> FactorPair:
+        """Layer-0 factors of given rooms: D = room membership of the modelled states, W = D^T."""
+        column = {label: j for j, label in enumerate(self._room_order)}
+        D = np.zeros((model.n_interior, len(self._room_order)))
+        labels = self._rooms[model.states]
+        for i, label in enumerate(labels.tolist()):
+            D[i, column[label]] = 1.0
+        return FactorPair(D, D.T.copy())
 
     def _refine(self) -> bool:
         """KL updates of every layer's factors on its sparse copy basis; True if any changed.
@@ -401,6 +441,8 @@ class SharedTaskLibrary:
             factors = self._factors[layer] if layer < len(self._factors) else None
             if factors is None or not factors.n_subtasks:
                 continue
+            if layer == 0 and self._rooms is not None:
+                continue  # given rooms are not refined
             target = copy_basis_target(model, cfg.nmf_threshold)
             shape = tuple(int(x) for x in factors.subtask_factor.shape)
             memo = self._nmf_memo[layer]
@@ -443,12 +485,15 @@ class SharedTaskLibrary:
                 n_sub = factors.n_subtasks
             else:
                 n_sub = self._subtask_counts[layer]
-                factors = grow_factors(
-                    self._factors[layer],
-                    model.n_interior,
-                    n_sub,
-                    birth_block=self.config.genesis_factors[layer],
-                )
+                if layer == 0 and self._rooms is not None:
+                    factors = self._room_factors(model)
+                else:
+                    factors = grow_factors(
+                        self._factors[layer],
+                        model.n_interior,
+                        n_sub,
+                        birth_block=self.config.genesis_factors[layer],
+                    )
                 self._factors[layer] = factors
                 if n_sub < 1:
                     break
@@ -529,6 +574,8 @@ class SharedTaskLibrary:
             "factor_layers": [i for i, f in enumerate(self._factors) if f is not None],
             "model_layers": len(self._layers),
             "has_buffer_at_build": self._buffer_at_build is not None,
+            "subtask_rooms_sha256": _sha256_array(self._rooms),
+            "room_order": list(self._room_order),
             "nmf_memo": [
                 None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
                 for m in self._nmf_memo
@@ -576,8 +623,12 @@ class SharedTaskLibrary:
         passive_dynamics: object,
         move_table: object,
         config: OnlineConfig | None = None,
+        *,
+        subtask_rooms: object = None,
     ) -> SharedTaskLibrary:
         """Read a library written by :meth:`save` for the same environment.
+
+        ``subtask_rooms``: the room labels the library was built with, if any (checked).
 
         Raises:
             ValueError: a truncated, corrupted or foreign file, another schema version, another
@@ -616,9 +667,19 @@ class SharedTaskLibrary:
             raise ValueError(
                 f"config does not match the saved library: saved {saved_config}, given {config}"
             )
-        library = cls(passive_dynamics, move_table, saved_config, agents=header["agents"])
+        library = cls(
+            passive_dynamics,
+            move_table,
+            saved_config,
+            agents=header["agents"],
+            subtask_rooms=subtask_rooms,
+        )
         if _sha256_csr(library._passive) != header["passive_sha256"]:
             raise ValueError("the saved library was grown on another environment's dynamics")
+        if header.get("subtask_rooms_sha256") != _sha256_array(library._rooms):
+            raise ValueError(
+                "subtask_rooms do not match the saved library's (given rooms or their absence)"
+            )
         try:
             arrays = np.load(io.BytesIO(payload), allow_pickle=False)
             library._restore(header, arrays)
@@ -640,6 +701,7 @@ class SharedTaskLibrary:
         self._genesis_counter = list(header["genesis_counter"])
         self._creators = [list(c) for c in header["creators"]]
         self._users = [set(u) for u in header["users"]]
+        self._room_order = [int(label) for label in header.get("room_order", [])]
         for layer in header["factor_layers"]:
             self._factors[layer] = FactorPair(
                 np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])
@@ -688,6 +750,12 @@ def _parse_nmf_memo(memo: object, n_layers: int) -> list:
             raise TypeError(f"malformed nmf_memo entry {entry!r}")
         parsed.append((digest, (shape[0], shape[1]), stalled))
     return parsed
+
+
+def _sha256_array(values: np.ndarray | None) -> str | None:
+    if values is None:
+        return None
+    return hashlib.sha256(np.ascontiguousarray(values, dtype=np.int64).tobytes()).hexdigest()
 
 
 def _sha256_csr(matrix: sp.csr_array) -> str:

@@ -19,7 +19,7 @@ import numpy as np
 
 from mlmdp_marl.experience import Experience
 
-__all__ = ["CARTOGRAPHER", "reveal_map"]
+__all__ = ["CARTOGRAPHER", "reveal_map", "room_labels"]
 
 CARTOGRAPHER = "cartographer"
 
@@ -63,3 +63,31 @@ def reveal_map(library: Any, layout: Any) -> int:
         for _ in range(settle):
             version = library.commit()
     return version
+
+
+def room_labels(layout: Any) -> np.ndarray:
+    """Room label per state for ``subtask_rooms``, shape (n_states,): doors join a neighbour room.
+
+    Each door takes the room of its left neighbour if that is a room (spec I.4: "each door
+    counted in the room on its left"), else of its first neighbour in a room (breadth-first
+    for doors next to doors).
+    """
+    rooms = np.array(layout.room_labels, dtype=np.int64)
+    grid = np.asarray(layout.state_grid)
+    moves = np.asarray(layout.move_table)
+    pending = np.flatnonzero(rooms < 0).tolist()
+    while pending:
+        left = []
+        for state in pending:
+            row, col = layout.cell_of(state)
+            candidates = [int(grid[row, col - 1])] if col > 0 else []
+            candidates += [int(t) for t in moves[state] if int(t) != state]
+            labels = [int(rooms[c]) for c in candidates if c >= 0 and rooms[c] >= 0]
+            if labels:
+                rooms[state] = labels[0]
+            else:
+                left.append(state)
+        if len(left) == len(pending):
+            raise ValueError(f"states {left[:5]} are in no room and next to no room")
+        pending = left
+    return rooms

@@ -25,12 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from mlmdp_marl.experiments.ablations import reveal_map
+from mlmdp_marl.experiments.ablations import reveal_map, room_labels
 from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
 from mlmdp_marl.online import OnlineConfig
+from shared_library import SharedTaskLibrary
 
 __all__ = ["ABLATIONS", "CONDITIONS", "add_arguments", "fig4_job", "plot_results", "run"]
 
@@ -70,6 +71,13 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "hier-weights-first": {"kind": "online", "config": TUNED_HIERARCHY_FIRST},
     "hier-weights-known-map": {"kind": "online", "config": TUNED_HIERARCHY, "map": "known"},
     "explore-tuned-known-map": {"kind": "explore", "config": TUNED_EXPLORE, "map": "known"},
+    "hier-weights-given-rooms": {"kind": "online", "config": TUNED_HIERARCHY, "rooms": "given"},
+    "hier-weights-known-map-given-rooms": {
+        "kind": "online",
+        "config": TUNED_HIERARCHY,
+        "map": "known",
+        "rooms": "given",
+    },
 }
 """Conditions run only when named in ``--conditions`` (issue 5's ablations)."""
 
@@ -97,6 +105,16 @@ def fig4_job(spec: RunSpec) -> list[dict[str, Any]]:
     foragers, libraries = make_foragers(
         p["kind"], env, spec.seed, config=config, library="independent"
     )
+    if p.get("rooms") == "given":
+        layout = env.unwrapped.layout
+        for agent in foragers:
+            libraries[agent] = SharedTaskLibrary(
+                env.unwrapped.passive_dynamics(),
+                layout.move_table,
+                config,
+                agents=[agent],
+                subtask_rooms=room_labels(layout),
+            )
     if p.get("map") == "known":
         for library in {id(lib): lib for lib in libraries.values() if lib is not None}.values():
             reveal_map(library, env.unwrapped.layout)
