@@ -103,6 +103,9 @@ class OnlineConfig:
             KL updates stop once one lowers the divergence by no more than this fraction; a
             layer whose last update gained no more than that is not refined again until its
             data change (after a change every ``nmf_iterations`` update runs).
+        birth_boost: factor on a new subtask's birth block in its first column of D
+            (:func:`grow_factors`); 1 turns it off. It removes duplicate subtasks on 20 rooms but
+            made 2 of 10 seeds fail on 50 rooms (docs/RESULTS.md).
         higher_interval: a forager's steps between recomputations of its composed task (T_hl).
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
         count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
@@ -130,6 +133,7 @@ class OnlineConfig:
     nmf_iterations: int = 20
     nmf_threshold: float = 1e-8
     nmf_tolerance: float = 1e-4
+    birth_boost: float = 2.0
     higher_interval: int = 10
     buffer_size: int | None = None
     count_scope: str = "agent"
@@ -196,6 +200,13 @@ class OnlineConfig:
                 or not 0 <= value < 1
             ):
                 raise ValueError(f"{name} must lie in [0, 1); got {value!r}")
+        if (
+            isinstance(self.birth_boost, bool)
+            or not isinstance(self.birth_boost, (int, float, np.number))
+            or not np.isfinite(self.birth_boost)
+            or self.birth_boost < 1
+        ):
+            raise ValueError(f"birth_boost must be finite and >= 1; got {self.birth_boost!r}")
         if not np.isfinite(self.refresh_growth) or self.refresh_growth < 0:
             raise ValueError(f"refresh_growth must be finite and >= 0; got {self.refresh_growth!r}")
         for name in (
@@ -499,7 +510,7 @@ DENSE_FLOOR = 1e-170
 """Entries of the cached dense copy basis below this are 0 (:meth:`LayerModel.dense_basis`)."""
 
 BIRTH_BOOST = 2.0
-"""Factor on a new subtask's birth block in its first column of D (see :func:`grow_factors`)."""
+"""Default factor on a new subtask's birth block (:func:`grow_factors`, ``birth_boost``)."""
 
 
 def grow_factors(
@@ -508,6 +519,7 @@ def grow_factors(
     n_subtasks: int,
     *,
     birth_block: int | None = None,
+    boost: float = BIRTH_BOOST,
 ) -> FactorPair:
     """Extend factors to ``n_states`` rows and ``n_subtasks`` columns (SEED 3.1; F.3).
 
@@ -517,7 +529,7 @@ def grow_factors(
 
     ``birth_block`` (k^l of the layer; None: off): subtask j is born when the layer reaches
     (j + 1) k^l states, so rows [j k^l, (j + 1) k^l) (states in discovery order) are the ones
-    whose discovery created it; its new column is multiplied by ``BIRTH_BOOST`` there. Without
+    whose discovery created it; its new column is multiplied by ``boost`` there. Without
     this, subtasks born from identical columns stay identical: the multiplicative updates (E21)
     keep equal columns equal, and with the mean rule every subtask born while all others are
     equal (the first ones, or several born between two refinements) is a duplicate (3 of 20 on
@@ -548,7 +560,7 @@ def grow_factors(
         ):
             raise ValueError(f"birth_block must be an integer >= 1 or None; got {birth_block!r}")
         for j in range(old_subtasks, n_subtasks):
-            D[j * birth_block : (j + 1) * birth_block, j] *= BIRTH_BOOST
+            D[j * birth_block : (j + 1) * birth_block, j] *= boost
     return FactorPair(D, W)
 
 

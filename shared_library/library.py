@@ -493,6 +493,7 @@ class SharedTaskLibrary:
                         model.n_interior,
                         n_sub,
                         birth_block=self.config.genesis_factors[layer],
+                        boost=self.config.birth_boost,
                     )
                 self._factors[layer] = factors
                 if n_sub < 1:

@@ -86,8 +86,14 @@ def main(argv: list[str]) -> int:
     for i, condition in enumerate(conditions):
         means = [f.get(condition, (np.nan, np.nan, 0))[0] for f in layouts.values()]
         sems = [f.get(condition, (np.nan, np.nan, 0))[1] for f in layouts.values()]
-        ax.bar(x + (i - (len(conditions) - 1) / 2) * width, means, width, yerr=sems,
-               label=condition, capsize=2)
+        ax.bar(
+            x + (i - (len(conditions) - 1) / 2) * width,
+            means,
+            width,
+            yerr=sems,
+            label=condition,
+            capsize=2,
+        )
     ax.set_xticks(x, list(layouts))
     ax.set_ylabel("goals / sweeper's goals (same seed)")
     ax.set_title("Goals in 50,000 steps as a fraction of the map-knowing sweeper")

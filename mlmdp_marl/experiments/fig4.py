@@ -71,6 +71,10 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "hier-weights-first": {"kind": "online", "config": TUNED_HIERARCHY_FIRST},
     "hier-weights-known-map": {"kind": "online", "config": TUNED_HIERARCHY, "map": "known"},
     "explore-tuned-known-map": {"kind": "explore", "config": TUNED_EXPLORE, "map": "known"},
+    "hier-weights-no-birth-boost": {
+        "kind": "online",
+        "config": {**TUNED_HIERARCHY, "birth_boost": 1.0},
+    },
     "hier-weights-given-rooms": {"kind": "online", "config": TUNED_HIERARCHY, "rooms": "given"},
     "hier-weights-known-map-given-rooms": {
         "kind": "online",
