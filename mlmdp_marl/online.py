@@ -104,8 +104,8 @@ class OnlineConfig:
             layer whose last update gained no more than that is not refined again until its
             data change (after a change every ``nmf_iterations`` update runs).
         birth_boost: factor on a new subtask's birth block in its first column of D
-            (:func:`grow_factors`); 1 turns it off. It removes duplicate subtasks on 20 rooms but
-            made 2 of 10 seeds fail on 50 rooms (docs/RESULTS.md).
+            (:func:`grow_factors`); 1 turns it off (duplicate subtasks then survive; on 50 rooms
+            2 of 10 seeds failed with it and 4 of 10 without it, docs/RESULTS.md).
         higher_interval: a forager's steps between recomputations of its composed task (T_hl).
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
         count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
