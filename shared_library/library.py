@@ -226,6 +226,7 @@ class SharedTaskLibrary:
         self._creators: list[list[str]] = [[] for _ in range(n_layers - 1)]
         self._users: list[set[str]] = []  # per layer-0 subtask
         self._room_order: list[int] = []  # given rooms (subtask_rooms): labels in birth order
+        self._room_born: set[int] = set()  # the same labels, for the per-state lookup
         self._factors: list[FactorPair | None] = [None] * (n_layers - 1)
         # per layer with factors: (target digest, factor shape, stalled) of its last refinement
         self._nmf_memo: list[tuple[str, tuple[int, int], bool] | None] = [None] * (n_layers - 1)
@@ -396,8 +397,9 @@ class SharedTaskLibrary:
             return
         if layer == 0 and self._rooms is not None:
             label = int(self._rooms[state])
-            if label in self._room_order:
+            if label in self._room_born:
                 return
+            self._room_born.add(label)
             self._room_order.append(label)
             born = True
         else:
@@ -420,11 +422,10 @@ class SharedTaskLibrary:
 
     def _room_factors(self, model: LayerModel) -> FactorPair:
         """Layer-0 factors of given rooms: D = room membership of the modelled states, W = D^T."""
-        column = {label: j for j, label in enumerate(self._room_order)}
+        column = np.full(int(self._rooms.max()) + 1, -1, dtype=np.int64)
+        column[np.array(self._room_order, dtype=np.int64)] = np.arange(len(self._room_order))
         D = np.zeros((model.n_interior, len(self._room_order)))
-        labels = self._rooms[model.states]
-        for i, label in enumerate(labels.tolist()):
-            D[i, column[label]] = 1.0
+        D[np.arange(model.n_interior), column[self._rooms[model.states]]] = 1.0
         return FactorPair(D, D.T.copy())
 
     def _refine(self) -> bool:
@@ -703,6 +704,7 @@ class SharedTaskLibrary:
         self._creators = [list(c) for c in header["creators"]]
         self._users = [set(u) for u in header["users"]]
         self._room_order = [int(label) for label in header.get("room_order", [])]
+        self._room_born = set(self._room_order)
         for layer in header["factor_layers"]:
             self._factors[layer] = FactorPair(
                 np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])
