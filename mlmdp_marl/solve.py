@@ -12,6 +12,9 @@ which is only normwise accurate (z far below max z can be wrong by any factor). 
 underflow float64 (long corridors reach 1e-2000), ``solve_desirability`` returns a finite, exact
 log-desirability computed by a sweep of windowed solves, each rescaled so that it is exact in
 float64 (see ``_log_sweep``); a single-task "auto" solve beyond the threshold goes straight to it.
+Where the passive dynamics are reversible among interior states (any grid or graph walk uniform
+over each state's moves), the sweep's windows are factorised as symmetric LDL^T (``qdldl``; see
+``mlmdp_marl.detailed_balance``), about three times cheaper than SuperLU's LU of the same window.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse import csgraph
 
+from mlmdp_marl.detailed_balance import SymmetricFactor, detailed_balance_log_weights
 from mlmdp_marl.lmdp import LMDP
 
 __all__ = [
@@ -409,6 +413,11 @@ def _log_sweep(
     acceptance do not depend on ``threads``, so the result is bit-identical for any thread count.
     A split round that accepts nothing is redone unsplit.
 
+    Reversible dynamics (:func:`~mlmdp_marl.detailed_balance.detailed_balance_log_weights`,
+    checked once per call; only when no interior reward is positive): each window's system is
+    row-scaled to a symmetric positive definite M-matrix and factorised as LDL^T; a window whose
+    scaling would leave float range, or whose solution is not non-negative, falls back to the LU.
+
     ``first_round``: the log-desirability of an unscaled LU solve over all states (no truncation);
     it replaces the first round when its acceptance level lies above exp(-700).
     ``split_above``: ``None`` never splits. ``threads``: worker threads for the part solves
@@ -432,6 +441,8 @@ def _log_sweep(
     log_m = np.clip(scaled_reward, -700.0, 700.0)
     log_m_max = float(log_m[lmdp.interior_states].max())
     can_split = split_above is not None and log_m_max <= 0.0
+    # reversible passive dynamics: each window's system is symmetric after a row scaling (LDL^T)
+    log_balance = detailed_balance_log_weights(lmdp) if log_m_max <= 0.0 else None
     scratch = [np.full(n, -1, dtype=np.int64) for _ in range(2 if can_split else 1)]
     frontier = lmdp.boundary_states[graph.unknown_predecessors[lmdp.boundary_states] > 0]
     radius = max(int(initial_radius), 1)
@@ -473,8 +484,9 @@ def _log_sweep(
                     )
                 if parts is None:
                     log_rel, outer, log_leak, _ = _window_round(
-                        window, indptr, indices, probs, known, scratch[0], log_z, log_m, scale
-                    )
+                        window, indptr, indices, probs, known, scratch[0], log_z, log_m, scale,
+                        log_balance=log_balance,
+                    )  # fmt: skip
                     if limit == np.inf:
                         # Unbounded: the states left out reach the known set only through frontier
                         # states below exp(scale - 745), which the right-hand side drops as 0.
@@ -483,7 +495,7 @@ def _log_sweep(
                 else:
                     log_rel, outer, certified = _split_round(
                         window, parts, pool, indptr, indices, probs, known, scratch, log_z,
-                        log_m, scale, distance, log_m_max, margin,
+                        log_m, scale, distance, log_m_max, margin, log_balance,
                     )  # fmt: skip
             accept = certified & (log_rel >= -_ACCEPT_BELOW_SCALE)
             n_parts = 1 if parts is None else len(parts)
@@ -582,7 +594,7 @@ def _split_window(
 
 def _split_round(
     window, parts, pool, indptr, indices, probs, known, scratch, log_z, log_m, scale,
-    distance, log_m_max, margin,
+    distance, log_m_max, margin, log_balance,
 ):  # fmt: skip
     """Solve the parts of a split window; log_rel over the window, outer estimate, certified."""
     in_window = np.zeros(known.size, dtype=bool)
@@ -592,7 +604,7 @@ def _split_round(
         part = window[parts[k][0]]
         return _window_round(
             part, indptr, indices, probs, known, scratch[k], log_z, log_m, scale,
-            in_window=in_window, distance=distance, log_m_max=log_m_max,
+            in_window=in_window, distance=distance, log_m_max=log_m_max, log_balance=log_balance,
         )  # fmt: skip
 
     results = list(pool.map(solve, range(len(parts)))) if pool else [solve(0), solve(1)]
@@ -622,6 +634,7 @@ def _window_round(
     in_window: np.ndarray | None = None,
     distance: np.ndarray | None = None,
     log_m_max: float = 0.0,
+    log_balance: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray | None]:
     """One rescaled solve on ``window``: log(z / exp(scale)) there, and the outer-layer estimate.
 
@@ -645,30 +658,42 @@ def _window_round(
         to_cut = beyond & in_window[target]
         beyond &= ~to_cut
     m = np.exp(log_m[window])
-    system = sp.csc_array(
-        (
-            np.concatenate([np.ones(size), -m[slot[inside]] * p[inside]]),
-            (
-                np.concatenate([np.arange(size), slot[inside]]),
-                np.concatenate([np.arange(size), target_local[inside]]),
-            ),
-        ),
-        shape=(size, size),
-    )
     drive = np.exp(log_z[target[to_known]] - scale) * p[to_known]
     rhs = m * np.bincount(slot[to_known], weights=drive, minlength=size)
     columns = [rhs, m * np.bincount(slot[beyond], weights=p[beyond], minlength=size)]
     if in_window is not None:
         bound = np.exp(np.maximum(log_m_max * distance[target[to_cut]], LOG_UNDERFLOW)) * p[to_cut]
         columns.append(m * np.bincount(slot[to_cut], weights=bound, minlength=size))
-    lu = spla.splu(
-        system,
-        permc_spec="MMD_AT_PLUS_A",
-        diag_pivot_thresh=0.0,
-        options={"SymmetricMode": True},
-    )
-    solution = lu.solve(np.column_stack(columns))
-    del lu
+    right_hand_sides = np.column_stack(columns)
+    solution = None
+    if log_balance is not None:
+        factor = SymmetricFactor.build(
+            slot[inside], target_local[inside], p[inside], log_balance[window], log_m[window]
+        )
+        if factor is not None:
+            solution = factor.solve(right_hand_sides)
+            del factor
+            if not np.all(solution >= 0.0):  # not positive definite after all (or NaN): use LU
+                solution = None
+    if solution is None:
+        system = sp.csc_array(
+            (
+                np.concatenate([np.ones(size), -m[slot[inside]] * p[inside]]),
+                (
+                    np.concatenate([np.arange(size), slot[inside]]),
+                    np.concatenate([np.arange(size), target_local[inside]]),
+                ),
+            ),
+            shape=(size, size),
+        )
+        lu = spla.splu(
+            system,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+        solution = lu.solve(right_hand_sides)
+        del lu
     with np.errstate(divide="ignore"):
         logs = np.log(np.maximum(solution, 0.0))
     log_rel, log_leak = logs[:, 0], logs[:, 1]
