@@ -19,6 +19,7 @@ need ``D W`` only at its entries, so no (n, n) array is ever formed (issue 6).
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,6 +107,11 @@ class OnlineConfig:
         birth_boost: factor on a new subtask's birth block in its first column of D
             (:func:`grow_factors`); 1 turns it off (duplicate subtasks then survive; on 50 rooms
             2 of 10 seeds failed with it and 4 of 10 without it, docs/RESULTS.md).
+        birth_scope: which k^0 discoveries make a layer-0 subtask (F.2 with several foragers):
+            "library" (every k^0 states new to the library, in discovery order, whoever found
+            them) or "forager" (every k^0 states one forager found; the subtask is seeded on
+            those states, which lie together even when foragers explore far apart). With one
+            forager both are the same, bit for bit.
         higher_interval: a forager's steps between recomputations of its composed task (T_hl).
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
         count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
@@ -134,6 +140,7 @@ class OnlineConfig:
     nmf_threshold: float = 1e-8
     nmf_tolerance: float = 1e-4
     birth_boost: float = 2.0
+    birth_scope: str = "library"
     higher_interval: int = 10
     buffer_size: int | None = None
     count_scope: str = "agent"
@@ -189,6 +196,10 @@ class OnlineConfig:
         if self.higher_reward not in ("constant", "accumulated"):
             raise ValueError(
                 f"higher_reward must be 'constant' or 'accumulated'; got {self.higher_reward!r}"
+            )
+        if self.birth_scope not in ("library", "forager"):
+            raise ValueError(
+                f"birth_scope must be 'library' or 'forager'; got {self.birth_scope!r}"
             )
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")
@@ -520,6 +531,7 @@ def grow_factors(
     *,
     birth_block: int | None = None,
     boost: float = BIRTH_BOOST,
+    birth_rows: Sequence[np.ndarray] | None = None,
 ) -> FactorPair:
     """Extend factors to ``n_states`` rows and ``n_subtasks`` columns (SEED 3.1; F.3).
 
@@ -534,7 +546,18 @@ def grow_factors(
     keep equal columns equal, and with the mean rule every subtask born while all others are
     equal (the first ones, or several born between two refinements) is a duplicate (3 of 20 on
     the 20-room task).
+
+    ``birth_rows`` (instead of ``birth_block``): ``birth_rows[j]`` holds the rows of subtask j's
+    birth block, for every subtask ``j < n_subtasks`` (rows outside ``[0, n_states)`` are
+    skipped); used when the discoveries that make a subtask are not consecutive rows.
     """
+    if birth_rows is not None and birth_block is not None:
+        raise ValueError("give birth_block or birth_rows, not both")
+    if birth_rows is not None and len(birth_rows) < n_subtasks:
+        raise ValueError(
+            f"birth_rows must hold a block for each of the {n_subtasks} subtasks; got "
+            f"{len(birth_rows)}"
+        )
     first = factors is None or factors.n_subtasks == 0
     if first:
         if n_subtasks == 0:
@@ -561,6 +584,10 @@ def grow_factors(
             raise ValueError(f"birth_block must be an integer >= 1 or None; got {birth_block!r}")
         for j in range(old_subtasks, n_subtasks):
             D[j * birth_block : (j + 1) * birth_block, j] *= boost
+    if birth_rows is not None:
+        for j in range(old_subtasks, n_subtasks):
+            rows = np.asarray(birth_rows[j], dtype=np.int64)
+            D[rows[(rows >= 0) & (rows < n_states)], j] *= boost
     return FactorPair(D, W)
 
 

@@ -224,6 +224,10 @@ class SharedTaskLibrary:
         self._subtask_counts = [0] * (n_layers - 1)  # subtasks born at each layer
         self._genesis_counter = [0] * (n_layers - 1)
         self._creators: list[list[str]] = [[] for _ in range(n_layers - 1)]
+        # birth_scope "forager": each forager's layer-0 discoveries since its last subtask, and
+        # each layer-0 subtask's birth block (global states)
+        self._forager_new: dict[str, list[int]] = {}
+        self._birth_states: list[list[int]] = []
         self._users: list[set[str]] = []  # per layer-0 subtask
         self._room_order: list[int] = []  # given rooms (subtask_rooms): labels in birth order
         self._room_born: set[int] = set()  # the same labels, for the per-state lookup
@@ -402,6 +406,13 @@ class SharedTaskLibrary:
             self._room_born.add(label)
             self._room_order.append(label)
             born = True
+        elif layer == 0 and self.config.birth_scope == "forager":
+            found = self._forager_new.setdefault(agent, [])
+            found.append(int(state))
+            born = len(found) >= self.config.genesis_factors[0]
+            if born:
+                self._birth_states.append(found)
+                self._forager_new[agent] = []
         else:
             self._genesis_counter[layer] += 1
             born = self._genesis_counter[layer] >= self.config.genesis_factors[layer]
@@ -488,13 +499,23 @@ class SharedTaskLibrary:
                 n_sub = self._subtask_counts[layer]
                 if layer == 0 and self._rooms is not None:
                     factors = self._room_factors(model)
+                elif layer == 0 and cfg.birth_scope == "forager":
+                    local = np.full(self.n_states, -1, dtype=np.int64)
+                    local[model.states] = np.arange(model.n_interior)
+                    factors = grow_factors(
+                        self._factors[layer],
+                        model.n_interior,
+                        n_sub,
+                        boost=cfg.birth_boost,
+                        birth_rows=[local[block] for block in self._birth_states],
+                    )
                 else:
                     factors = grow_factors(
                         self._factors[layer],
                         model.n_interior,
                         n_sub,
-                        birth_block=self.config.genesis_factors[layer],
-                        boost=self.config.birth_boost,
+                        birth_block=cfg.genesis_factors[layer],
+                        boost=cfg.birth_boost,
                     )
                 self._factors[layer] = factors
                 if n_sub < 1:
@@ -578,6 +599,8 @@ class SharedTaskLibrary:
             "has_buffer_at_build": self._buffer_at_build is not None,
             "subtask_rooms_sha256": _sha256_array(self._rooms),
             "room_order": list(self._room_order),
+            "forager_new": {agent: list(found) for agent, found in self._forager_new.items()},
+            "birth_states": [list(block) for block in self._birth_states],
             "nmf_memo": [
                 None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
                 for m in self._nmf_memo
@@ -705,6 +728,11 @@ class SharedTaskLibrary:
         self._users = [set(u) for u in header["users"]]
         self._room_order = [int(label) for label in header.get("room_order", [])]
         self._room_born = set(self._room_order)
+        self._forager_new = {
+            str(agent): [int(x) for x in found]
+            for agent, found in header.get("forager_new", {}).items()
+        }
+        self._birth_states = [[int(x) for x in block] for block in header.get("birth_states", [])]
         for layer in header["factor_layers"]:
             self._factors[layer] = FactorPair(
                 np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])

@@ -37,6 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--goal-mode", default="independent", choices=("independent", "shared"))
     parser.add_argument("--count-scope", default="agent", choices=("agent", "shared"))
     parser.add_argument("--hierarchy", default="weights", choices=("weights", "mixture", "none"))
+    parser.add_argument(
+        "--birth-scope",
+        default="library",
+        choices=("library", "forager"),
+        help="k^0 discoveries of the library or of one forager make a subtask (default library)",
+    )
     parser.add_argument("--no-sweeper", action="store_true", help="skip the sweeper reference")
     parser.add_argument(
         "--newcomer",
@@ -106,7 +112,9 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
 def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=4, quick=2)
     steps = args.steps or (1000 if args.quick else 5000)
-    config = OnlineConfig(count_scope=args.count_scope, hierarchy=args.hierarchy)
+    config = OnlineConfig(
+        count_scope=args.count_scope, hierarchy=args.hierarchy, birth_scope=args.birth_scope
+    )
     params = {
         "n_agents": args.agents,
         "steps": steps,
