@@ -1,7 +1,11 @@
 """Summarise `mlmdp-marl forage` result folders: goals per forager at checkpoints, paired
 shared / independent (or shared / newcomer-fresh) ratios, and library coverage steps.
 
-Usage: ``python docs/scripts/summarise_sharing.py RESULTS_DIR [RESULTS_DIR ...]``
+Usage: ``python docs/scripts/summarise_sharing.py RESULTS_DIR [RESULTS_DIR ...] [--with DIR]``
+
+``--with DIR``: pair every folder with the runs of DIR (the same root seed gives the same
+seeds), whose conditions get the suffix ``-before``: e.g. a ``--library shared`` run of a new
+option against the shared and independent runs of an earlier folder.
 """
 
 from __future__ import annotations
@@ -14,12 +18,15 @@ from mlmdp_marl.experiments.results import read_results
 from mlmdp_marl.experiments.stats import paired_comparison, summarise
 
 
-def describe(folder: str) -> None:
+def describe(folder: str, earlier: str | None = None) -> None:
     rows, manifest = read_results(folder)
     config = manifest["config"]
+    if earlier is not None:
+        before, _ = read_results(earlier)
+        rows = rows + [{**r, "condition": r["condition"] + "-before"} for r in before]
     conditions = sorted({r["condition"] for r in rows if r["condition"] != "sweeper"})
     shared = next(c for c in conditions if c.endswith("-shared"))
-    baseline = next((c for c in conditions if c != shared), None)
+    baselines = [c for c in conditions if c != shared]
     newcomer = config.get("newcomer_at")
     print(
         f"== {folder}: K = {config['n_agents']}, goal mode {config['goal_mode']}, count scope "
@@ -43,7 +50,7 @@ def describe(folder: str) -> None:
             for c in conditions
             if c in summary
         )
-        if baseline:
+        for baseline in baselines:
             c = paired_comparison(chosen, value="goals", baseline=baseline, treatment=shared)
             line += (
                 f"; paired {shared}/{baseline} x{c.ratio_of_means:.2f} "
@@ -69,5 +76,11 @@ def describe(folder: str) -> None:
 
 
 if __name__ == "__main__":
-    for folder in sys.argv[1:]:
-        describe(folder)
+    arguments = sys.argv[1:]
+    earlier = None
+    if "--with" in arguments:
+        at = arguments.index("--with")
+        earlier = arguments[at + 1]
+        del arguments[at : at + 2]
+    for folder in arguments:
+        describe(folder, earlier)
