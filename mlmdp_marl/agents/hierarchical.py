@@ -407,24 +407,9 @@ class HierarchicalForager:
             self._weights = np.zeros(0)
             self._desirability = np.zeros(0)
             return
-        cfg = view.config
         base = view.layers[0]
-        if view.base_stamp != self._base_stamp or (
-            self._dense is not None and self._dense.shape[0] != base.n_interior
-        ):
-            self._base_stamp, self._base_age, self._dense = view.base_stamp, 0, None
-        if (
-            self._dense is None
-            and base.n_interior <= DENSE_LIMIT
-            and (self._base_age >= STABLE_STEPS or base.copy_basis is not None)
-        ):
-            self._dense = base.dense_basis()  # shared by every forager of this model
-        counts = self._counts(view)[base.states]
-        base_sharpness = 0.0 if self.condition == "hier" else cfg.novelty_sharpness
-        log_w = novelty_log_weights(counts, base_sharpness)
-        use_weights_form = cfg.hierarchy == "weights" and self.condition in ("hier", "online")
-        if use_weights_form:
-            log_w = log_w + self._instruction_log_factor(view, counts)
+        self._prepare_base(view, base)
+        log_w = self._task_log_weights(view, base)
         self._frontier_scale = 1.0
         here = int(view.local_index[self._here])
         if here >= 0:
@@ -441,6 +426,35 @@ class HierarchicalForager:
         else:
             self._weights = np.exp(log_w)
             self._desirability = self._base_desirability(base)
+        self._composed()
+
+    def _prepare_base(self, view: object, base: object) -> None:
+        """Track the base model's age and take its shared dense basis once it is stable."""
+        if view.base_stamp != self._base_stamp or (
+            self._dense is not None and self._dense.shape[0] != base.n_interior
+        ):
+            self._base_stamp, self._base_age, self._dense = view.base_stamp, 0, None
+        if (
+            self._dense is None
+            and base.n_interior <= DENSE_LIMIT
+            and (self._base_age >= STABLE_STEPS or base.copy_basis is not None)
+        ):
+            self._dense = base.dense_basis()  # shared by every forager of this model
+
+    def _task_log_weights(self, view: object, base: object) -> np.ndarray:
+        """The base copy weights' logs before _in_range: novelty (E22) and, in the weights
+        form, the higher layers' instruction factor (spec I.4); shape (n_interior,)."""
+        cfg = view.config
+        counts = self._counts(view)[base.states]
+        base_sharpness = 0.0 if self.condition == "hier" else cfg.novelty_sharpness
+        log_w = novelty_log_weights(counts, base_sharpness)
+        use_weights_form = cfg.hierarchy == "weights" and self.condition in ("hier", "online")
+        if use_weights_form:
+            log_w = log_w + self._instruction_log_factor(view, counts)
+        return log_w
+
+    def _composed(self) -> None:
+        """A fresh composed task: nothing stale, no instruction yet (mixture form)."""
         self._stale = False
         self._instruction = None
         self._hl_desirability = None
@@ -551,6 +565,8 @@ class HierarchicalForager:
             self._decay = float(np.exp(-view.config.novelty_sharpness))
         weights = self._weights
         old = weights.item(local)
+        if old == 0.0:  # a flushed copy: 0 * decay = 0, and z + Z[:, local] * 0 = z (z >= +0)
+            return
         new = old * self._decay
         weights[local] = new
         dense = self._dense

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from mlmdp_marl.agents import HierarchicalForager, QLearningForager, RandomWalker, SweeperForager
+from mlmdp_marl.agents.batched import shared_groups
 from mlmdp_marl.online import OnlineConfig
 
 __all__ = [
@@ -204,10 +205,17 @@ def play_foragers(
     lib_index = {id(lib): i for i, lib in enumerate(unique_libraries)}
     agent_lib = [(lib_index[id(lib)] if lib is not None else -1) for _, _, lib, _, _ in table]
     pending_checkpoints = list(checkpoints)
+    # foragers sharing a library recompose their due tasks in one batch (agents.batched)
+    groups = [
+        (lib_index[id(lib)], group)
+        for lib, group in shared_groups(foragers, libraries, join_at=join_at)
+    ]
     for step in range(1, steps + 1):
         if not env.agents:
             break
         lib_views = [lib.view() for lib in unique_libraries]
+        for index, group in groups:
+            group.prepare(lib_views[index], observations, step)
         views = {
             a: (lib_views[i] if i >= 0 else None) for a, i in zip(agents, agent_lib, strict=True)
         }

@@ -1,0 +1,424 @@
+"""Recompose, in one batch, the tasks of hierarchical foragers that read one library view.
+
+Foragers sharing a library see one view, so they recompose their tasks at the same steps: all
+of them when the model changes, and every ``higher_interval`` own steps after that (a forager
+that joined later keeps its own phase). Each recomposition is the forager's own (its counts
+give its copy weights), but the costly part, z = Z w + s z_frontier with the shared dense
+basis Z of shape (n, n), can be one product for the K foragers due at a step::
+
+    W  (K, n)   the foragers' copy weights after _in_range, one row each
+    Zw = W @ Z.T  (K, n)   one GEMM instead of K GEMVs (Z is read once, not K times)
+
+:class:`SharedRecomposition` does that before the foragers act: ``prepare(view, states)``
+recomposes every due forager of its group, so their ``act`` finds the task fresh and does not
+recompose it again. A batch of one is left to the forager itself, so one forager (and every
+forager with its own library) runs exactly the code it runs without this module.
+
+Floating point. ``exact=True`` recomposes each forager with its own GEMVs, bit-identical to
+the unbatched run. ``exact=False`` (the default) uses the GEMM, and z at the forager's own
+state (all that :func:`~mlmdp_marl.agents.hierarchical._in_range` reads of its first solve)
+is one row dot instead of a full product: z changes in its last bits (BLAS sums in another
+order), so a shared run's trajectories can move away from the unbatched run's. The batch is
+formed in sorted ``agent_id`` order and each row of the GEMM depends on its own forager only,
+so a run is still a function of its seed alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from mlmdp_marl.agents.hierarchical import (
+    FLUSH_NATS,
+    LOG_TOP,
+    LOW_DESIRABILITY,
+    HierarchicalForager,
+)
+
+__all__ = ["SharedRecomposition", "shared_groups"]
+
+
+class SharedRecomposition:
+    """The foragers of one library whose due recompositions are done in one batch.
+
+    Args:
+        foragers: agent_id -> :class:`HierarchicalForager`, all reading the same library.
+        join_at: agent_id -> step before which (inclusive) the forager does not act (default 0).
+        exact: recompose with per-forager GEMVs (bit-identical to the unbatched run) instead of
+            one GEMM for the batch.
+
+    Raises:
+        ValueError: ``foragers`` not a non-empty mapping of HierarchicalForager, or a bad
+            ``join_at`` entry.
+    """
+
+    def __init__(
+        self,
+        foragers: Mapping[str, HierarchicalForager],
+        *,
+        join_at: Mapping[str, int] | None = None,
+        exact: bool = False,
+    ) -> None:
+        if not isinstance(foragers, Mapping) or not foragers:
+            raise ValueError(
+                f"foragers must be a non-empty dict of agent_id -> HierarchicalForager; got "
+                f"{foragers!r}"
+            )
+        for agent, forager in foragers.items():
+            if not isinstance(forager, HierarchicalForager):
+                raise ValueError(
+                    f"foragers[{agent!r}] must be a HierarchicalForager; got "
+                    f"{type(forager).__name__}"
+                )
+        join_at = dict(join_at or {})
+        for agent, step in join_at.items():
+            if agent not in foragers:
+                raise ValueError(f"join_at names {agent!r}, which is not in foragers")
+            if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+                raise ValueError(f"join_at[{agent!r}] must be an int >= 0; got {step!r}")
+        if not isinstance(exact, bool):
+            raise ValueError(f"exact must be a bool; got {exact!r}")
+        self.agents = tuple(sorted(foragers))  # the batch order: never the dict's order
+        self._members = [
+            (foragers[a], int(join_at.get(a, 0)))
+            for a in self.agents
+            if foragers[a].condition != "passive"  # a = p: no task to recompose
+        ]
+        self.agents = tuple(a for a in self.agents if foragers[a].condition != "passive")
+        self._version = -1  # the view version of the last scan
+        self._next_due = 0  # no member can be due before this step (same version)
+        self.exact = exact
+        self.batches = 0  # batches of >= 2 recomposed so far
+        self.recomposed = 0  # foragers recomposed in those batches
+
+    def prepare(self, view: object, states: Mapping[str, object], step: int = 0) -> int:
+        """Recompose every forager of the group that acts at ``step`` and is due at ``view``.
+
+        Args:
+            view: the library view every member reads this step.
+            states: agent_id -> the observation (state index) the forager acts from.
+            step: the env step (from 1), to leave out foragers that have not joined yet.
+
+        Returns:
+            the number of foragers recomposed here (0 if fewer than 2 were due: a lone due
+            forager recomposes itself in ``act``, exactly as without this class).
+        """
+        if not hasattr(view, "layers") or not hasattr(view, "version"):
+            raise ValueError(
+                f"view must be a library view (SharedTaskLibrary.view()); got {type(view).__name__}"
+            )
+        if not view.layers or view.config.higher_interval < 1:
+            return 0
+        if view.version == self._version and step < self._next_due:
+            return 0  # nobody can be due yet: own steps only grow by one a step
+        interval = view.config.higher_interval
+        due: list[tuple[HierarchicalForager, int]] = []
+        next_due = step + interval
+        for (forager, joins), agent in zip(self._members, self.agents, strict=True):
+            if step <= joins:
+                next_due = min(next_due, joins + 1)
+                continue
+            state = _state(states.get(agent), forager.n_states)
+            if state is None:
+                continue  # act raises on it
+            if view is not forager._view:
+                forager._bind(view)
+            if forager._version != view.version or forager._since_refresh >= interval:
+                due.append((forager, state))
+            else:
+                next_due = min(next_due, step + interval - forager._since_refresh)
+        self._version = view.version
+        self._next_due = next_due
+        if len(due) < 2:
+            return 0
+        base = view.layers[0]
+        batches: dict[tuple, list[tuple[HierarchicalForager, int]]] = {}
+        for forager, state in due:
+            forager._here = state
+            if self.exact:
+                forager._refresh(view)  # its own recomposition, as in act
+                continue
+            forager._prepare_base(view, base)  # idempotent: _refresh repeats it
+            forager._version = view.version
+            forager._since_refresh = 0
+            key = (forager.condition, id(forager._dense))
+            batches.setdefault(key, []).append((forager, state))
+        for batch in batches.values():
+            _recompose_batch(view, base, batch)
+        self.batches += 1
+        self.recomposed += len(due)
+        return len(due)
+
+
+def shared_groups(
+    foragers: Mapping[str, object],
+    libraries: Mapping[str, object],
+    *,
+    join_at: Mapping[str, int] | None = None,
+    exact: bool = False,
+) -> list[tuple[object, SharedRecomposition]]:
+    """(library, group) for every library read by two or more non-passive hierarchical
+    foragers, in the order of the libraries' first (sorted) forager.
+
+    Raises:
+        ValueError: ``foragers`` or ``libraries`` not mappings.
+    """
+    if not isinstance(foragers, Mapping) or not isinstance(libraries, Mapping):
+        raise ValueError("foragers and libraries must be dicts keyed by agent_id")
+    members: dict[int, tuple[object, dict]] = {}
+    for agent in sorted(foragers):
+        forager, library = foragers[agent], libraries.get(agent)
+        if library is None or not isinstance(forager, HierarchicalForager):
+            continue
+        if forager.condition == "passive":
+            continue
+        members.setdefault(id(library), (library, {}))[1][agent] = forager
+    join_at = dict(join_at or {})
+    return [
+        (
+            library,
+            SharedRecomposition(
+                group, join_at={a: join_at[a] for a in group if a in join_at}, exact=exact
+            ),
+        )
+        for library, group in members.values()
+        if len(group) >= 2
+    ]
+
+
+def _state(observation: object, n_states: int) -> int | None:
+    """The state index of a valid observation, else None (act reports the error)."""
+    kind = type(observation)
+    if kind is bool or not (kind is int or isinstance(observation, np.integer)):
+        return None
+    state = int(observation)
+    return state if 0 <= state < n_states else None
+
+
+def _recompose_batch(
+    view: object, base: object, batch: Sequence[tuple[HierarchicalForager, int]]
+) -> None:
+    """The tail of ``HierarchicalForager._refresh`` for K foragers of one condition, batched.
+
+    Their log copy weights form one (K, n) array: novelty (E22) and, in the weights form, the
+    higher layers' instruction factor (:func:`_instruction_log_factors`). _in_range's shift
+    and flush are then decided row by row from z at each forager's own state, and
+    z = W Z^T + s z_frontier, shape (K, n), is one GEMM with the shared dense basis Z (or,
+    before the foragers take it, one multi-column solve with the base layer's factorisation).
+    """
+    frontier = base.frontier_desirability
+    foragers = [forager for forager, _ in batch]
+    dense = foragers[0]._dense
+    cfg = view.config
+    condition = foragers[0].condition
+    counts = np.stack([f._counts(view)[base.states] for f in foragers])  # (K, n)
+    sharpness = 0.0 if condition == "hier" else cfg.novelty_sharpness
+    log_w = -sharpness * (counts - counts.min(axis=1, keepdims=True))
+    if cfg.hierarchy == "weights" and condition in ("hier", "online"):
+        log_w = log_w + _instruction_log_factors(view, foragers, counts)
+    local = view.local_index[np.array([state for _, state in batch])]
+    here = np.maximum(local, 0)
+
+    if dense is not None:
+
+        def product(weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
+            z = weights @ dense.T  # (K, n): one GEMM
+            z += scales[:, None] * frontier
+            return z
+
+        def z_here(rows: np.ndarray, weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
+            products = np.einsum("ij,ij->i", dense[here[rows]], weights)
+            return products + scales * frontier[here[rows]]
+
+    else:
+
+        def product(weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
+            z = _layer_rows(base, weights)  # layer_desirability, one solve for all rows
+            if (scales != 1.0).any():
+                z += (scales - 1.0)[:, None] * frontier
+            return z
+
+        def z_here(rows: np.ndarray, weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
+            return product(weights, scales)[np.arange(rows.size), here[rows]]
+
+    if (local >= 0).any():
+        near_max = _near_max_rows(view, log_w, here)
+        log_w, scales = _in_range_rows(log_w, z_here, here, near_max, local >= 0)
+    else:
+        scales = np.ones(len(foragers))
+    weights = np.exp(log_w)
+    desirability = product(weights, scales)
+    for k, forager in enumerate(foragers):
+        forager._weights = weights[k]
+        forager._frontier_scale = float(scales[k])
+        forager._desirability = desirability[k]
+        forager._composed()
+
+
+def _in_range_rows(
+    log_w: np.ndarray,
+    z_here: object,
+    here: np.ndarray,
+    near_max: np.ndarray,
+    active: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~mlmdp_marl.agents.hierarchical._in_range` for K rows at once.
+
+    Args:
+        log_w: log copy weights, shape (K, n).
+        z_here: ``z_here(rows, weights, scales)`` -> z at each row's own state, shape (len(rows),),
+            for the (len(rows), n) weights and frontier scales of the rows ``rows``.
+        here: each row's own state (local index), shape (K,).
+        near_max: the largest log weight of each row's own subtask, shape (K,).
+        active: rows to bring in range (False: left as they are, scale 1), shape (K,).
+
+    Returns:
+        (log weights (K, n), frontier scales (K,)): the shift, the clip at exp(LOG_TOP) and
+        the flush below exp(-FLUSH_NATS) of z at the own state, row by row as in _in_range.
+    """
+    k = log_w.shape[0]
+    rows = np.arange(k)
+    ones = np.ones(k)
+    value = z_here(rows, np.exp(log_w), ones)
+    low = active & (value < LOW_DESIRABILITY)
+    if not low.any():  # no shift: only the flush (z at the own state >= LOW_DESIRABILITY > 0)
+        floor = np.log(np.where(active & (value > 0), value, 1.0)) - FLUSH_NATS
+        flush = (log_w < floor[:, None]) & active[:, None]
+        if flush.any():
+            log_w = np.where(flush, -np.inf, log_w)
+        return log_w, ones
+    shift = np.zeros(k)
+    positive = value > 0
+    log_z_here = np.where(positive, np.log(np.where(positive, value, 1.0)), 0.0)
+    finite = np.isfinite(log_w)
+    top = np.where(finite, log_w, -np.inf).max(axis=1)
+    top = np.where(finite.any(axis=1), top, 0.0)
+    lifted = low & positive
+    shift = np.where(lifted, np.minimum(-log_z_here, LOG_TOP - top), shift)
+    log_z_here = np.where(lifted, log_z_here + shift, log_z_here)
+    zero = np.flatnonzero(low & ~positive)
+    if zero.size:  # z = 0 at the own state: put the largest weight at exp(LOG_TOP), solve again
+        shift[zero] = LOG_TOP - top[zero]
+        again = z_here(
+            zero,
+            np.exp(log_w[zero] + shift[zero, None]),
+            np.exp(np.minimum(shift[zero], LOG_TOP)),
+        )
+        for i, v in zip(zero.tolist(), again.tolist(), strict=True):
+            if v > 0:
+                log_z_here[i] = float(np.log(v))
+            elif np.isfinite(near_max[i]):
+                shift[i] = -float(near_max[i])  # the forager's best own copy at weight 1
+                log_z_here[i] = 0.0
+    floor = log_z_here - FLUSH_NATS
+    shifted = np.minimum(log_w + shift[:, None], LOG_TOP)
+    shifted = np.where((shift != 0)[:, None], shifted, log_w)
+    flush = (shifted < floor[:, None]) & active[:, None]
+    shifted[flush] = -np.inf
+    scales = np.where(active, np.exp(np.minimum(shift, LOG_TOP)), 1.0)
+    return shifted, scales
+
+
+def _near_max_rows(view: object, log_w: np.ndarray, here: np.ndarray) -> np.ndarray:
+    """``HierarchicalForager._near_max`` for K rows: shape (K,) of (K, n) ``log_w``."""
+    k = log_w.shape[0]
+    own = log_w[np.arange(k), here]
+    membership = view.membership[0] if view.membership else None
+    if membership is None or membership.shape[1] == 0 or membership.shape[0] != log_w.shape[1]:
+        return own
+    columns = membership[:, np.argmax(membership[here], axis=1)].T  # (K, n)
+    pool = (columns >= 0.5 * columns.max(axis=1, keepdims=True)) & np.isfinite(log_w)
+    best = np.where(pool, log_w, -np.inf).max(axis=1)
+    return np.where(pool.any(axis=1), best, own)
+
+
+def _instruction_log_factors(
+    view: object, foragers: Sequence[HierarchicalForager], counts: np.ndarray
+) -> np.ndarray:
+    """``_instruction_log_factor`` of K foragers, shape (K, n_0), from their (K, n_0) counts.
+
+    The higher layers (spec I.4) for all K at once: occupancies (K, n_l), positions (K,),
+    then top-down each layer's log copy weights, _in_range at the forager's own state there,
+    and u^l = Z_l w + s z_frontier as one (K, n_l) product; the top row of u^1 is stored as
+    the forager's ``_higher_scale``.
+    """
+    layers = view.layers
+    k = counts.shape[0]
+    if len(layers) < 2 or view.n_subtasks(0) < 2:
+        return np.zeros(counts.shape)
+    cfg = view.config
+    occupancy = [counts]
+    for layer in range(1, len(layers)):
+        occupancy.append(occupancy[layer - 1] @ view.occupancy[layer - 1])
+    positions = _higher_positions_rows(view, foragers)  # (n_layers, K), -1: none
+    u: list[np.ndarray | None] = [None] * len(layers)
+    for layer in range(len(layers) - 1, 0, -1):
+        model = layers[layer]
+        occ = occupancy[layer]
+        log_w = -cfg.higher_novelty_sharpness * (occ - occ.min(axis=1, keepdims=True))
+        if layer + 1 < len(layers) and u[layer + 1] is not None and view.n_subtasks(layer) >= 2:
+            log_w = log_w + _composed_log_factors(
+                view.membership[layer], u[layer + 1], cfg.instruction_sharpness
+            )
+        here = positions[layer]
+        active = here >= 0
+        here = np.maximum(here, 0)
+
+        def solve(weights: np.ndarray, scales: np.ndarray, model=model) -> np.ndarray:
+            z = _layer_rows(model, weights)
+            return z + (scales - 1.0)[:, None] * model.frontier_desirability
+
+        def z_here(rows, weights, scales, here=here, solve=solve):
+            return solve(weights, scales)[np.arange(rows.size), here[rows]]
+
+        if active.any():
+            log_w, scales = _in_range_rows(log_w, z_here, here, log_w[np.arange(k), here], active)
+        else:
+            scales = np.ones(k)
+        u[layer] = solve(np.exp(log_w), scales)
+        if layer == 1:
+            for forager, scale in zip(foragers, scales.tolist(), strict=True):
+                forager._higher_scale = scale
+    return _composed_log_factors(view.membership[0], u[1], cfg.instruction_sharpness)
+
+
+def _layer_rows(model: object, weights: np.ndarray) -> np.ndarray:
+    """``layer_desirability`` of K weight rows: (K, n) -> (K, n)."""
+    if model.copy_basis is not None:
+        return weights @ model.copy_basis.T + model.frontier_desirability
+    eps = model.boundary_mass
+    rhs = (model.exponentiated_reward * (eps / (1.0 + eps)) * weights).T
+    return np.maximum(model.lu.solve(np.asfortranarray(rhs)), 0.0).T + model.frontier_desirability
+
+
+def _higher_positions_rows(view: object, foragers: Sequence[HierarchicalForager]) -> np.ndarray:
+    """``_higher_positions`` of K foragers: shape (n_layers, K), -1 where None."""
+    k = len(foragers)
+    local = view.local_index[np.array([f._here for f in foragers])]
+    out = np.full((len(view.layers), k), -1, dtype=np.int64)
+    out[0] = np.where(local >= 0, local, -1)
+    p = None
+    for layer in range(1, len(view.layers)):
+        occupancy = view.occupancy[layer - 1]
+        if p is None:
+            p = np.where((local >= 0)[:, None], occupancy[np.maximum(local, 0)], 0.0)
+            if (local < 0).any():
+                p[local < 0] = occupancy.sum(axis=0)
+        else:
+            p = p @ occupancy
+        if p.shape[1]:
+            out[layer] = np.where(p.max(axis=1) > 0, np.argmax(p, axis=1), -1)
+    return out
+
+
+def _composed_log_factors(membership: np.ndarray, upper: np.ndarray, kappa: float) -> np.ndarray:
+    """``_composed_log_factor`` of K rows of ``upper`` (K, m): kappa log(D u / max D u), (K, n)."""
+    drive = upper @ membership.T
+    if drive.shape[1] == 0:
+        return np.zeros(drive.shape)
+    peak = drive.max(axis=1, keepdims=True)
+    ok = peak > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = kappa * np.maximum(np.log(drive / peak), -1e5 / max(kappa, 1.0))
+    return np.where(ok, factor, 0.0)
