@@ -109,9 +109,11 @@ class OnlineConfig:
             2 of 10 seeds failed with it and 4 of 10 without it, docs/RESULTS.md).
         birth_scope: which k^0 discoveries make a layer-0 subtask (F.2 with several foragers):
             "library" (every k^0 states new to the library, in discovery order, whoever found
-            them) or "forager" (every k^0 states one forager found; the subtask is seeded on
-            those states, which lie together even when foragers explore far apart). With one
-            forager both are the same, bit for bit.
+            them, seeded on those states), "creator" (born as with "library", but seeded on the
+            last k^0 states that its creator, the forager whose discovery completed the k^0,
+            found: they lie together even when foragers explore far apart) or "forager" (born
+            every k^0 states that one forager found, seeded on them; a forager's last partial
+            block makes no subtask). With one forager all three are the same, bit for bit.
         higher_interval: a forager's steps between recomputations of its composed task (T_hl).
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
         count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
@@ -197,9 +199,9 @@ class OnlineConfig:
             raise ValueError(
                 f"higher_reward must be 'constant' or 'accumulated'; got {self.higher_reward!r}"
             )
-        if self.birth_scope not in ("library", "forager"):
+        if self.birth_scope not in ("library", "creator", "forager"):
             raise ValueError(
-                f"birth_scope must be 'library' or 'forager'; got {self.birth_scope!r}"
+                f"birth_scope must be 'library', 'creator' or 'forager'; got {self.birth_scope!r}"
             )
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")

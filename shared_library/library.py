@@ -224,8 +224,8 @@ class SharedTaskLibrary:
         self._subtask_counts = [0] * (n_layers - 1)  # subtasks born at each layer
         self._genesis_counter = [0] * (n_layers - 1)
         self._creators: list[list[str]] = [[] for _ in range(n_layers - 1)]
-        # birth_scope "forager": each forager's layer-0 discoveries since its last subtask, and
-        # each layer-0 subtask's birth block (global states)
+        # birth_scope "forager": each forager's layer-0 discoveries since its last subtask
+        # ("creator": its last k^0 discoveries), and each layer-0 subtask's birth block
         self._forager_new: dict[str, list[int]] = {}
         self._birth_states: list[list[int]] = []
         self._users: list[set[str]] = []  # per layer-0 subtask
@@ -413,6 +413,14 @@ class SharedTaskLibrary:
             if born:
                 self._birth_states.append(found)
                 self._forager_new[agent] = []
+        elif layer == 0 and self.config.birth_scope == "creator":
+            recent = self._forager_new.setdefault(agent, [])
+            recent.append(int(state))
+            del recent[: -self.config.genesis_factors[0]]
+            self._genesis_counter[0] += 1
+            born = self._genesis_counter[0] >= self.config.genesis_factors[0]
+            if born:
+                self._birth_states.append(list(recent))
         else:
             self._genesis_counter[layer] += 1
             born = self._genesis_counter[layer] >= self.config.genesis_factors[layer]
@@ -499,7 +507,7 @@ class SharedTaskLibrary:
                 n_sub = self._subtask_counts[layer]
                 if layer == 0 and self._rooms is not None:
                     factors = self._room_factors(model)
-                elif layer == 0 and cfg.birth_scope == "forager":
+                elif layer == 0 and cfg.birth_scope != "library":
                     local = np.full(self.n_states, -1, dtype=np.int64)
                     local[model.states] = np.arange(model.n_interior)
                     factors = grow_factors(

@@ -30,11 +30,12 @@ def _run(config: OnlineConfig, n_agents: int, steps: int, seed: int = 3):
     return result, next(iter(libraries.values()))
 
 
-def test_one_forager_gets_the_same_run_bit_for_bit():
+@pytest.mark.parametrize("scope", ["creator", "forager"])
+def test_one_forager_gets_the_same_run_bit_for_bit(scope):
     by_library, library_a = _run(OnlineConfig(birth_scope="library"), 1, 1500)
-    by_forager, library_b = _run(OnlineConfig(birth_scope="forager"), 1, 1500)
+    by_scope, library_b = _run(OnlineConfig(birth_scope=scope), 1, 1500)
     assert library_a.n_subtasks(0) >= 4
-    assert by_library.goals_at == by_forager.goals_at
+    assert by_library.goals_at == by_scope.goals_at
     assert_snapshots_equal(snapshot(library_a), snapshot(library_b))
 
 
@@ -67,6 +68,20 @@ def test_forager_scope_seeds_each_subtask_on_its_creators_discoveries():
         assert len(boosted) == 6
 
 
+def test_creator_scope_keeps_the_library_births_and_seeds_on_the_creator():
+    config = OnlineConfig(genesis_factors=(6, 2), birth_scope="creator", refresh_interval=1)
+    library, left, right = _two_explorers(config)
+    # discovery order L0 L1 R0 R1 L2 R2 L3 R3 ... (a commits before b): 4 subtasks as with
+    # "library", each completed by one of b's states (the 6th, 12th, 18th and 24th discovery)
+    assert library.n_subtasks(0) == 4
+    assert library.subtask_creators(0) == ("b", "b", "b", "b")
+    blocks = [right[:3]] + [right[3 * (j - 1) : 3 * (j - 1) + 6] for j in (1, 2, 3)]
+    assert library._birth_states == blocks  # b's last (up to) 6 discoveries at each birth
+    states = np.asarray(library.view().layers[0].states)
+    column = library.view().factors[0].subtask_factor[:, 0]
+    assert set(states[column == column.max()].tolist()) == set(right[:3])  # seeded there
+
+
 def test_library_scope_interleaves_the_foragers_discoveries():
     config = OnlineConfig(genesis_factors=(6, 2), birth_scope="library", refresh_interval=1)
     library, left, right = _two_explorers(config)
@@ -76,8 +91,9 @@ def test_library_scope_interleaves_the_foragers_discoveries():
     assert boosted & set(left) and boosted & set(right)  # the contrast the option fixes
 
 
-def test_forager_scope_is_independent_of_the_record_order():
-    config = OnlineConfig(genesis_factors=(3, 2), birth_scope="forager", nmf_interval=20)
+@pytest.mark.parametrize("scope", ["creator", "forager"])
+def test_birth_scopes_are_independent_of_the_record_order(scope):
+    config = OnlineConfig(genesis_factors=(3, 2), birth_scope=scope, nmf_interval=20)
     passive, moves, agents = env_tables(rooms_env(n_agents=3))
     stream = random_walk_stream(passive, agents, 0, 150, seed=9)
     one = SharedTaskLibrary(passive, moves, config, agents=agents)
@@ -88,7 +104,7 @@ def test_forager_scope_is_independent_of_the_record_order():
 
 
 def test_bad_birth_scope_is_rejected():
-    with pytest.raises(ValueError, match="birth_scope must be 'library' or 'forager'"):
+    with pytest.raises(ValueError, match="birth_scope must be 'library', 'creator' or 'forager'"):
         OnlineConfig(birth_scope="agent")
 
 

@@ -46,6 +46,7 @@ CONFIGS = {
         genesis_factors=(4, 2, 2), count_scope="shared", higher_reward="accumulated"
     ),
     "forager-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="forager"),
+    "creator-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="creator"),
 }
 
 

@@ -40,8 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--birth-scope",
         default="library",
-        choices=("library", "forager"),
-        help="k^0 discoveries of the library or of one forager make a subtask (default library)",
+        choices=("library", "creator", "forager"),
+        help="whose k^0 discoveries make and seed a subtask (OnlineConfig.birth_scope; library)",
     )
     parser.add_argument("--no-sweeper", action="store_true", help="skip the sweeper reference")
     parser.add_argument(
