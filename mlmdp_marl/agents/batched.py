@@ -104,6 +104,12 @@ class SharedRecomposition:
             the number of foragers recomposed here (0 if fewer than 2 were due: a lone due
             forager recomposes itself in ``act``, exactly as without this class).
         """
+        if not isinstance(states, Mapping):
+            raise ValueError(
+                f"states must be a dict of agent_id -> observation; got {type(states).__name__}"
+            )
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+            raise ValueError(f"step must be an int >= 0; got {step!r}")
         if not hasattr(view, "layers") or not hasattr(view, "version"):
             raise ValueError(
                 f"view must be a library view (SharedTaskLibrary.view()); got {type(view).__name__}"
@@ -136,16 +142,13 @@ class SharedRecomposition:
         batches: dict[tuple, list[tuple[HierarchicalForager, int]]] = {}
         for forager, state in due:
             forager._here = state
-            if self.exact:
-                forager._refresh(view)  # its own recomposition, as in act
-                continue
-            forager._prepare_base(view, base)  # idempotent: _refresh repeats it
+            forager._prepare_base(view, base)
             forager._version = view.version
             forager._since_refresh = 0
             key = (forager.condition, id(forager._dense))
             batches.setdefault(key, []).append((forager, state))
         for batch in batches.values():
-            _recompose_batch(view, base, batch)
+            _recompose_batch(view, base, batch, self.exact)
         self.batches += 1
         self.recomposed += len(due)
         return len(due)
@@ -197,7 +200,7 @@ def _state(observation: object, n_states: int) -> int | None:
 
 
 def _recompose_batch(
-    view: object, base: object, batch: Sequence[tuple[HierarchicalForager, int]]
+    view: object, base: object, batch: Sequence[tuple[HierarchicalForager, int]], exact: bool
 ) -> None:
     """The tail of ``HierarchicalForager._refresh`` for K foragers of one condition, batched.
 
@@ -206,6 +209,8 @@ def _recompose_batch(
     and flush are then decided row by row from z at each forager's own state, and
     z = W Z^T + s z_frontier, shape (K, n), is one GEMM with the shared dense basis Z (or,
     before the foragers take it, one multi-column solve with the base layer's factorisation).
+    With ``exact``, every product is instead the forager's own GEMV (or solve), with the
+    operands of ``HierarchicalForager._refresh``: the run is then the unbatched run, to the bit.
     """
     frontier = base.frontier_desirability
     foragers = [forager for forager, _ in batch]
@@ -216,11 +221,12 @@ def _recompose_batch(
     sharpness = 0.0 if condition == "hier" else cfg.novelty_sharpness
     log_w = -sharpness * (counts - counts.min(axis=1, keepdims=True))
     if cfg.hierarchy == "weights" and condition in ("hier", "online"):
-        log_w = log_w + _instruction_log_factors(view, foragers, counts)
+        log_w += _instruction_log_factors(view, foragers, counts, exact)
     local = view.local_index[np.array([state for _, state in batch])]
     here = np.maximum(local, 0)
 
-    if dense is not None:
+    first: list[np.ndarray] = []  # exact: the first full product (_in_range's first solve)
+    if dense is not None and not exact:
 
         def product(weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
             z = weights @ dense.T  # (K, n): one GEMM
@@ -232,23 +238,33 @@ def _recompose_batch(
             return products + scales * frontier[here[rows]]
 
     else:
+        if dense is not None:  # exact: _base_desirability's GEMV, row by row
 
-        def product(weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
-            z = _layer_rows(base, weights)  # layer_desirability, one solve for all rows
-            if (scales != 1.0).any():
-                z += (scales - 1.0)[:, None] * frontier
-            return z
+            def product(weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
+                return np.stack(
+                    [
+                        dense @ w + s * frontier
+                        for w, s in zip(weights, scales.tolist(), strict=True)
+                    ]
+                )
+
+        else:
+
+            def product(weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
+                return _layer_rows(base, weights, scales, exact)  # one solve for all rows
 
         def z_here(rows: np.ndarray, weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
-            return product(weights, scales)[np.arange(rows.size), here[rows]]
+            z = product(weights, scales)
+            first.append(z)
+            return z[np.arange(rows.size), here[rows]]
 
+    same = False
     if (local >= 0).any():
         near_max = _near_max_rows(view, log_w, here)
-        log_w, scales = _in_range_rows(log_w, z_here, here, near_max, local >= 0)
+        log_w, weights, scales, same = _in_range_rows(log_w, z_here, here, near_max, local >= 0)
     else:
-        scales = np.ones(len(foragers))
-    weights = np.exp(log_w)
-    desirability = product(weights, scales)
+        weights, scales = np.exp(log_w), np.ones(len(foragers))
+    desirability = first[0] if same and first else product(weights, scales)
     for k, forager in enumerate(foragers):
         forager._weights = weights[k]
         forager._frontier_scale = float(scales[k])
@@ -274,20 +290,24 @@ def _in_range_rows(
         active: rows to bring in range (False: left as they are, scale 1), shape (K,).
 
     Returns:
-        (log weights (K, n), frontier scales (K,)): the shift, the clip at exp(LOG_TOP) and
-        the flush below exp(-FLUSH_NATS) of z at the own state, row by row as in _in_range.
+        (log weights (K, n), weights = exp(log weights) (K, n), frontier scales (K,),
+        unchanged): the shift, the clip at exp(LOG_TOP) and the flush below exp(-FLUSH_NATS)
+        of z at the own state, row by row as in _in_range; ``unchanged`` is True when no row
+        moved (then the first call of ``z_here`` already saw the final weights).
     """
     k = log_w.shape[0]
     rows = np.arange(k)
     ones = np.ones(k)
-    value = z_here(rows, np.exp(log_w), ones)
+    weights = np.exp(log_w)
+    value = z_here(rows, weights, ones)
     low = active & (value < LOW_DESIRABILITY)
     if not low.any():  # no shift: only the flush (z at the own state >= LOW_DESIRABILITY > 0)
         floor = np.log(np.where(active & (value > 0), value, 1.0)) - FLUSH_NATS
         flush = (log_w < floor[:, None]) & active[:, None]
-        if flush.any():
-            log_w = np.where(flush, -np.inf, log_w)
-        return log_w, ones
+        if not flush.any():
+            return log_w, weights, ones, True
+        # exp(-inf) = 0: the flushed rows' weights without a second exp
+        return np.where(flush, -np.inf, log_w), np.where(flush, 0.0, weights), ones, False
     shift = np.zeros(k)
     positive = value > 0
     log_z_here = np.where(positive, np.log(np.where(positive, value, 1.0)), 0.0)
@@ -317,7 +337,7 @@ def _in_range_rows(
     flush = (shifted < floor[:, None]) & active[:, None]
     shifted[flush] = -np.inf
     scales = np.where(active, np.exp(np.minimum(shift, LOG_TOP)), 1.0)
-    return shifted, scales
+    return shifted, np.exp(shifted), scales, False
 
 
 def _near_max_rows(view: object, log_w: np.ndarray, here: np.ndarray) -> np.ndarray:
@@ -334,14 +354,14 @@ def _near_max_rows(view: object, log_w: np.ndarray, here: np.ndarray) -> np.ndar
 
 
 def _instruction_log_factors(
-    view: object, foragers: Sequence[HierarchicalForager], counts: np.ndarray
+    view: object, foragers: Sequence[HierarchicalForager], counts: np.ndarray, exact: bool
 ) -> np.ndarray:
     """``_instruction_log_factor`` of K foragers, shape (K, n_0), from their (K, n_0) counts.
 
     The higher layers (spec I.4) for all K at once: occupancies (K, n_l), positions (K,),
     then top-down each layer's log copy weights, _in_range at the forager's own state there,
     and u^l = Z_l w + s z_frontier as one (K, n_l) product; the top row of u^1 is stored as
-    the forager's ``_higher_scale``.
+    the forager's ``_higher_scale``. ``exact``: every product row by row, as the forager's own.
     """
     layers = view.layers
     k = counts.shape[0]
@@ -350,8 +370,12 @@ def _instruction_log_factors(
     cfg = view.config
     occupancy = [counts]
     for layer in range(1, len(layers)):
-        occupancy.append(occupancy[layer - 1] @ view.occupancy[layer - 1])
-    positions = _higher_positions_rows(view, foragers)  # (n_layers, K), -1: none
+        if exact:
+            occ = view.occupancy[layer - 1].T
+            occupancy.append(np.stack([occ @ row for row in occupancy[layer - 1]]))
+        else:
+            occupancy.append(occupancy[layer - 1] @ view.occupancy[layer - 1])
+    positions = _higher_positions_rows(view, foragers, exact)  # (n_layers, K), -1: none
     u: list[np.ndarray | None] = [None] * len(layers)
     for layer in range(len(layers) - 1, 0, -1):
         model = layers[layer]
@@ -359,52 +383,75 @@ def _instruction_log_factors(
         log_w = -cfg.higher_novelty_sharpness * (occ - occ.min(axis=1, keepdims=True))
         if layer + 1 < len(layers) and u[layer + 1] is not None and view.n_subtasks(layer) >= 2:
             log_w = log_w + _composed_log_factors(
-                view.membership[layer], u[layer + 1], cfg.instruction_sharpness
+                view.membership[layer], u[layer + 1], cfg.instruction_sharpness, exact
             )
         here = positions[layer]
         active = here >= 0
-        here = np.maximum(here, 0)
-
-        def solve(weights: np.ndarray, scales: np.ndarray, model=model) -> np.ndarray:
-            z = _layer_rows(model, weights)
-            return z + (scales - 1.0)[:, None] * model.frontier_desirability
-
-        def z_here(rows, weights, scales, here=here, solve=solve):
-            return solve(weights, scales)[np.arange(rows.size), here[rows]]
-
-        if active.any():
-            log_w, scales = _in_range_rows(log_w, z_here, here, log_w[np.arange(k), here], active)
-        else:
+        if not active.any():
+            u[layer] = _layer_rows(model, np.exp(log_w), None, exact)
             scales = np.ones(k)
-        u[layer] = solve(np.exp(log_w), scales)
+        else:
+            here = np.maximum(here, 0)
+            first: list[np.ndarray] = []
+
+            def z_here(rows, weights, scales, model=model, here=here, first=first):
+                z = _layer_rows(model, weights, scales, exact)
+                first.append(z)
+                return z[np.arange(rows.size), here[rows]]
+
+            near_max = log_w[np.arange(k), here]
+            log_w, weights, scales, same = _in_range_rows(log_w, z_here, here, near_max, active)
+            u[layer] = first[0] if same else _layer_rows(model, weights, scales, exact)
         if layer == 1:
             for forager, scale in zip(foragers, scales.tolist(), strict=True):
                 forager._higher_scale = scale
-    return _composed_log_factors(view.membership[0], u[1], cfg.instruction_sharpness)
+    return _composed_log_factors(view.membership[0], u[1], cfg.instruction_sharpness, exact)
 
 
-def _layer_rows(model: object, weights: np.ndarray) -> np.ndarray:
-    """``layer_desirability`` of K weight rows: (K, n) -> (K, n)."""
+def _layer_rows(
+    model: object, weights: np.ndarray, scales: np.ndarray | None, exact: bool
+) -> np.ndarray:
+    """``layer_desirability`` of K weight rows, (K, n) -> (K, n), plus (s - 1) z_frontier for
+    the rows whose frontier scale s (shape (K,)) is not 1. One product (or one multi-column
+    solve) for all rows; ``exact``: one per row, as ``layer_desirability`` does it."""
     if model.copy_basis is not None:
-        return weights @ model.copy_basis.T + model.frontier_desirability
-    eps = model.boundary_mass
-    rhs = (model.exponentiated_reward * (eps / (1.0 + eps)) * weights).T
-    return np.maximum(model.lu.solve(np.asfortranarray(rhs)), 0.0).T + model.frontier_desirability
+        if exact:
+            z = np.stack([model.copy_basis @ w for w in weights])
+        else:
+            z = weights @ model.copy_basis.T
+    else:
+        eps = model.boundary_mass
+        rhs = model.exponentiated_reward * (eps / (1.0 + eps)) * weights
+        if exact:
+            z = np.stack([np.maximum(model.lu.solve(row), 0.0) for row in rhs])
+        else:
+            z = np.maximum(model.lu.solve(np.asfortranarray(rhs.T)), 0.0).T
+    z += model.frontier_desirability
+    if scales is not None:
+        moved = np.flatnonzero(scales != 1.0)
+        if moved.size:
+            z[moved] += (scales[moved] - 1.0)[:, None] * model.frontier_desirability
+    return z
 
 
-def _higher_positions_rows(view: object, foragers: Sequence[HierarchicalForager]) -> np.ndarray:
+def _higher_positions_rows(
+    view: object, foragers: Sequence[HierarchicalForager], exact: bool
+) -> np.ndarray:
     """``_higher_positions`` of K foragers: shape (n_layers, K), -1 where None."""
     k = len(foragers)
-    local = view.local_index[np.array([f._here for f in foragers])]
+    local = view.local_index[np.array([f._here for f in foragers])]  # -1: not modelled
     out = np.full((len(view.layers), k), -1, dtype=np.int64)
-    out[0] = np.where(local >= 0, local, -1)
+    out[0] = local
     p = None
     for layer in range(1, len(view.layers)):
         occupancy = view.occupancy[layer - 1]
         if p is None:
-            p = np.where((local >= 0)[:, None], occupancy[np.maximum(local, 0)], 0.0)
-            if (local < 0).any():
-                p[local < 0] = occupancy.sum(axis=0)
+            p = occupancy[np.maximum(local, 0)]
+            outside = local < 0
+            if outside.any():
+                p[outside] = occupancy.sum(axis=0)
+        elif exact:
+            p = np.stack([row @ occupancy for row in p])
         else:
             p = p @ occupancy
         if p.shape[1]:
@@ -412,9 +459,12 @@ def _higher_positions_rows(view: object, foragers: Sequence[HierarchicalForager]
     return out
 
 
-def _composed_log_factors(membership: np.ndarray, upper: np.ndarray, kappa: float) -> np.ndarray:
-    """``_composed_log_factor`` of K rows of ``upper`` (K, m): kappa log(D u / max D u), (K, n)."""
-    drive = upper @ membership.T
+def _composed_log_factors(
+    membership: np.ndarray, upper: np.ndarray, kappa: float, exact: bool
+) -> np.ndarray:
+    """``_composed_log_factor`` of K rows of ``upper`` (K, m): kappa log(D u / max D u), (K, n).
+    ``exact``: D u row by row."""
+    drive = np.stack([membership @ u for u in upper]) if exact else upper @ membership.T
     if drive.shape[1] == 0:
         return np.zeros(drive.shape)
     peak = drive.max(axis=1, keepdims=True)

@@ -272,6 +272,8 @@ class HierarchicalForager:
         if self._mixture:
             return actions[self._mixture_fast(view, state, row, explore)]
         alpha = self._alpha
+        if alpha == 0.0:  # 0 p + 1 e = e exactly (e >= +0)
+            return actions[_draw(explore, self.rng)]
         beta = 1.0 - alpha
         return actions[
             _draw([alpha * p + beta * e for p, e in zip(probs, explore, strict=True)], self.rng)

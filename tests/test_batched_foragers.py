@@ -1,0 +1,230 @@
+"""Batched recomposition of foragers sharing one library (mlmdp_marl.agents.batched).
+
+* ``exact=True`` batches only the bookkeeping: it must give the unbatched run to the bit.
+* The default GEMM batch changes z in its last bits only: the same seed gives the same run, in
+  any order of the foragers' dict, and z after one batch agrees with each forager's own
+  recomposition to rounding.
+* A single forager and foragers with their own libraries are never batched.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from library_fixtures import SMALL_CONFIG, rooms_env
+
+from mlmdp_marl.agents.batched import SharedRecomposition, shared_groups
+from mlmdp_marl.agents.random_walker import RandomWalker
+from mlmdp_marl.experiments.episodes import make_foragers, play_foragers
+from mlmdp_marl.online import OnlineConfig
+
+MIXTURE = OnlineConfig(
+    genesis_factors=(3, 2),
+    nmf_interval=20,
+    nmf_interval_max=80,
+    hierarchy="mixture",
+    higher_reward="accumulated",
+    novelty_sharpness=1.0,
+    state_reward=-0.1,
+)
+CONFIGS = {"weights": SMALL_CONFIG, "mixture": MIXTURE, "default": OnlineConfig()}
+
+
+def loop(
+    condition, config, *, batch, steps=300, seed=5, n_agents=3, reverse=False, library="shared"
+):
+    """The play_foragers loop with batching ``batch`` (None, "exact" or "gemm"); a digest of
+    every step (actions) and of the foragers' final state."""
+    env = rooms_env(n_agents=n_agents, n_rooms=6)
+    foragers, libraries = make_foragers(condition, env, seed, config=config, library=library)
+    if reverse:  # the dicts in reversed insertion order
+        foragers = dict(reversed(list(foragers.items())))
+        libraries = dict(reversed(list(libraries.items())))
+    groups = [] if batch is None else shared_groups(foragers, libraries, exact=batch == "exact")
+    agents = sorted(foragers)
+    order = list(reversed(agents)) if reverse else agents
+    observations, _ = env.reset(seed=seed)
+    actions_log = []
+    batched = 0
+    for step in range(1, steps + 1):
+        views = {a: libraries[a].view() for a in order}
+        for library, group in groups:
+            batched += group.prepare(library.view(), observations, step)
+        actions = {a: foragers[a].act(observations[a], views[a]) for a in order}
+        observations_next, rewards, _, _, _ = env.step(actions)
+        for a in order:
+            experience = foragers[a].observe(
+                observations[a], actions[a], rewards[a], observations_next[a], views[a]
+            )
+            libraries[a].record(a, experience)
+        for library in {id(lib): lib for lib in libraries.values()}.values():
+            library.commit()
+        observations = observations_next
+        actions_log.append(tuple(actions[a] for a in agents))
+    state = {
+        a: (
+            foragers[a].rng.bit_generator.state,
+            foragers[a].counts.tobytes(),
+            np.asarray(foragers[a]._weights).tobytes(),
+            np.asarray(foragers[a]._desirability).tobytes(),
+            foragers[a].activations,
+        )
+        for a in agents
+    }
+    return actions_log, state, batched
+
+
+@pytest.mark.parametrize("form", sorted(CONFIGS))
+@pytest.mark.parametrize("condition", ["online", "explore", "hier"])
+def test_exact_batch_is_the_unbatched_run(condition, form) -> None:
+    reference = loop(condition, CONFIGS[form], batch=None)
+    exact = loop(condition, CONFIGS[form], batch="exact")
+    assert exact[2] > 0  # batches did happen
+    assert exact[:2] == reference[:2]
+
+
+@pytest.mark.parametrize("form", sorted(CONFIGS))
+def test_gemm_batch_is_deterministic_in_any_dict_order(form) -> None:
+    first = loop("online", CONFIGS[form], batch="gemm")
+    again = loop("online", CONFIGS[form], batch="gemm")
+    reverse = loop("online", CONFIGS[form], batch="gemm", reverse=True)
+    assert first[2] > 0
+    assert first == again
+    assert first[:2] == reverse[:2]
+
+
+def test_play_foragers_is_deterministic_in_any_dict_order() -> None:
+    def run(reverse):
+        env = rooms_env(n_agents=4, n_rooms=6)
+        foragers, libraries = make_foragers("online", env, 11, config=SMALL_CONFIG)
+        if reverse:
+            foragers = dict(reversed(list(foragers.items())))
+        result = play_foragers(env, foragers, libraries, seed=11, steps=400, checkpoints=[400])
+        return result.goals_at, {a: f.counts.tobytes() for a, f in sorted(foragers.items())}
+
+    assert run(False) == run(True)
+
+
+@pytest.mark.parametrize("form", sorted(CONFIGS))
+def test_one_gemm_batch_agrees_with_each_foragers_own_recomposition(form) -> None:
+    """From one mid-run state: the batch and every forager's own _refresh agree to rounding."""
+    env = rooms_env(n_agents=4, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, 2, config=CONFIGS[form])
+    play_foragers(env, foragers, libraries, seed=2, steps=250, checkpoints=[])
+    view = libraries["forager_0"].view()
+    states = {a: int(f._here) for a, f in foragers.items()}
+    for f in foragers.values():
+        f._since_refresh = view.config.higher_interval  # due
+    own = copy.deepcopy(foragers)
+    group = SharedRecomposition(foragers)
+    assert group.prepare(view, states, step=1) == 4
+    for a, f in own.items():
+        f._here = states[a]
+        f._refresh(view)
+        batched = foragers[a]
+        assert batched._version == f._version and batched._since_refresh == 0
+        assert batched._frontier_scale == pytest.approx(f._frontier_scale, rel=1e-12)
+        np.testing.assert_allclose(batched._weights, f._weights, rtol=1e-9, atol=0)
+        np.testing.assert_allclose(batched._desirability, f._desirability, rtol=1e-9, atol=1e-300)
+
+
+def test_single_and_independent_foragers_are_not_batched() -> None:
+    env = rooms_env(n_agents=1)
+    foragers, libraries = make_foragers("online", env, 0, config=SMALL_CONFIG)
+    assert shared_groups(foragers, libraries) == []
+    env = rooms_env(n_agents=3)
+    foragers, libraries = make_foragers(
+        "online", env, 0, config=SMALL_CONFIG, library="independent"
+    )
+    assert shared_groups(foragers, libraries) == []
+    foragers, libraries = make_foragers(
+        "online", env, 0, config=SMALL_CONFIG, library="newcomer-fresh"
+    )
+    groups = shared_groups(foragers, libraries)
+    assert [group.agents for _, group in groups] == [("forager_0", "forager_1")]
+    foragers, libraries = make_foragers("passive", env, 0, config=SMALL_CONFIG)
+    assert shared_groups(foragers, libraries) == []
+
+
+def test_independent_run_is_unchanged_by_batching() -> None:
+    """Independent libraries: play_foragers is the plain loop (no group, no batch)."""
+    reference = loop("online", SMALL_CONFIG, batch=None, library="independent", steps=200)
+    batched = loop("online", SMALL_CONFIG, batch="gemm", library="independent", steps=200)
+    assert batched[2] == 0
+    assert batched[:2] == reference[:2]
+
+
+def test_a_lone_due_forager_recomposes_itself() -> None:
+    env = rooms_env(n_agents=2, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, 4, config=SMALL_CONFIG)
+    play_foragers(env, foragers, libraries, seed=4, steps=120, checkpoints=[])
+    view = libraries["forager_0"].view()
+    group = SharedRecomposition(foragers)
+    states = {a: int(f._here) for a, f in foragers.items()}
+    for f in foragers.values():
+        f._since_refresh = 0
+        f._version = view.version
+    foragers["forager_1"]._since_refresh = view.config.higher_interval
+    before = foragers["forager_1"]._weights.copy()
+    assert group.prepare(view, states, step=1) == 0  # left to act
+    assert foragers["forager_1"]._since_refresh == view.config.higher_interval
+    np.testing.assert_array_equal(foragers["forager_1"]._weights, before)
+
+
+def test_join_at_leaves_waiting_foragers_out() -> None:
+    env = rooms_env(n_agents=3, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, 4, config=SMALL_CONFIG)
+    play_foragers(env, foragers, libraries, seed=4, steps=120, checkpoints=[])
+    view = libraries["forager_0"].view()
+    states = {a: int(f._here) for a, f in foragers.items()}
+    for f in foragers.values():
+        f._since_refresh = view.config.higher_interval
+    group = SharedRecomposition(foragers, join_at={"forager_2": 50})
+    assert group.prepare(view, states, step=10) == 2
+    assert foragers["forager_2"]._since_refresh == view.config.higher_interval
+
+
+def test_bad_input_raises_value_errors_naming_the_argument() -> None:
+    env = rooms_env(n_agents=2)
+    foragers, libraries = make_foragers("online", env, 0, config=SMALL_CONFIG)
+    with pytest.raises(ValueError, match="foragers"):
+        SharedRecomposition({})
+    with pytest.raises(ValueError, match="foragers"):
+        SharedRecomposition([foragers["forager_0"]])
+    with pytest.raises(ValueError, match=r"foragers\['w'\]"):
+        SharedRecomposition({"w": RandomWalker("w", 5, rng=0)})
+    with pytest.raises(ValueError, match="join_at"):
+        SharedRecomposition(foragers, join_at={"nobody": 3})
+    with pytest.raises(ValueError, match="join_at"):
+        SharedRecomposition(foragers, join_at={"forager_0": -1})
+    with pytest.raises(ValueError, match="join_at"):
+        SharedRecomposition(foragers, join_at={"forager_0": True})
+    with pytest.raises(ValueError, match="exact"):
+        SharedRecomposition(foragers, exact=1)
+    group = SharedRecomposition(foragers)
+    with pytest.raises(ValueError, match="view"):
+        group.prepare(object(), {"forager_0": 0, "forager_1": 0}, 1)
+    with pytest.raises(ValueError, match="states"):
+        group.prepare(libraries["forager_0"].view(), [0, 0], 1)
+    with pytest.raises(ValueError, match="step"):
+        group.prepare(libraries["forager_0"].view(), {}, -1)
+    with pytest.raises(ValueError, match="foragers and libraries"):
+        shared_groups(foragers, [libraries["forager_0"]])
+
+
+def test_bad_observations_are_left_to_act() -> None:
+    """prepare skips a forager whose observation is not a state; act then raises on it."""
+    env = rooms_env(n_agents=2, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, 4, config=SMALL_CONFIG)
+    play_foragers(env, foragers, libraries, seed=4, steps=60, checkpoints=[])
+    view = libraries["forager_0"].view()
+    for f in foragers.values():
+        f._since_refresh = view.config.higher_interval
+    group = SharedRecomposition(foragers)
+    assert group.prepare(view, {"forager_0": 1.5, "forager_1": 10**9}, step=1) == 0
+    with pytest.raises(TypeError):
+        foragers["forager_0"].act(1.5, view)
+    with pytest.raises(ValueError):
+        foragers["forager_1"].act(10**9, view)
