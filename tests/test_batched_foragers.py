@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import copy
+import functools
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from library_fixtures import SMALL_CONFIG, rooms_env
 
 from mlmdp_marl.agents.batched import SharedRecomposition, shared_groups
 from mlmdp_marl.agents.random_walker import RandomWalker
+from mlmdp_marl.experiments import episodes
 from mlmdp_marl.experiments.episodes import make_foragers, play_foragers
 from mlmdp_marl.online import OnlineConfig
 
@@ -29,7 +31,14 @@ MIXTURE = OnlineConfig(
     novelty_sharpness=1.0,
     state_reward=-0.1,
 )
-CONFIGS = {"weights": SMALL_CONFIG, "mixture": MIXTURE, "default": OnlineConfig()}
+CONFIGS = {
+    "weights": SMALL_CONFIG,
+    "mixture": MIXTURE,
+    "default": OnlineConfig(),
+    "alpha-shared": OnlineConfig(
+        genesis_factors=(3, 2), passive_weight=0.125, count_scope="shared"
+    ),
+}
 
 
 def loop(
@@ -228,3 +237,30 @@ def test_bad_observations_are_left_to_act() -> None:
         foragers["forager_0"].act(1.5, view)
     with pytest.raises(ValueError):
         foragers["forager_1"].act(10**9, view)
+
+
+@pytest.mark.parametrize("library", ["shared", "newcomer-fresh"])
+def test_play_foragers_exact_batches_are_the_unbatched_run(monkeypatch, library) -> None:
+    """play_foragers with exact batches = without batches, newcomers (join_at) included."""
+
+    def run(groups):
+        monkeypatch.setattr(episodes, "shared_groups", groups)
+        env = rooms_env(n_agents=4, n_rooms=6)
+        foragers, libraries = make_foragers("online", env, 8, config=SMALL_CONFIG, library=library)
+        result = play_foragers(
+            env,
+            foragers,
+            libraries,
+            seed=8,
+            steps=500,
+            checkpoints=[100, 500],
+            join_at={"forager_3": 120, "forager_1": 30},
+        )
+        return result, {
+            a: (f.counts.tobytes(), f._weights.tobytes(), f._desirability.tobytes())
+            for a, f in sorted(foragers.items())
+        }
+
+    reference = run(lambda *args, **kwargs: [])
+    exact = run(functools.partial(shared_groups, exact=True))
+    assert exact == reference
