@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from library_fixtures import SMALL_CONFIG, rooms_env
 
+from mlmdp_marl.agents import batched
 from mlmdp_marl.agents.batched import SharedRecomposition, shared_groups
 from mlmdp_marl.agents.random_walker import RandomWalker
 from mlmdp_marl.experiments import episodes
@@ -264,3 +265,17 @@ def test_play_foragers_exact_batches_are_the_unbatched_run(monkeypatch, library)
     reference = run(lambda *args, **kwargs: [])
     exact = run(functools.partial(shared_groups, exact=True))
     assert exact == reference
+
+
+def test_fast_exp_is_numpy_exp_bit_for_bit() -> None:
+    rng = np.random.default_rng(0)
+    for scale in (1.0, 300.0, 800.0, 2000.0):
+        x = rng.normal(size=(8, 519)) * scale - scale / 2
+        x[0, :5] = [-np.inf, np.inf, np.nan, -708.0, -745.5]
+        with np.errstate(over="ignore"):
+            expected = np.exp(x)
+            got = batched._exp(x)
+        assert np.array_equal(got, expected, equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(expected))
+    edges = np.linspace(-760.0, -700.0, 600_001)
+    assert np.array_equal(batched._exp(edges), np.exp(edges))

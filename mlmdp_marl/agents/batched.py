@@ -87,6 +87,7 @@ class SharedRecomposition:
         ]
         self.agents = tuple(a for a in self.agents if foragers[a].condition != "passive")
         self._version = -1  # the view version of the last scan
+        self._tables: _ViewTables | None = None
         self._next_due = 0  # no member can be due before this step (same version)
         self.exact = exact
         self.batches = 0  # batches of >= 2 recomposed so far
@@ -147,8 +148,11 @@ class SharedRecomposition:
             forager._since_refresh = 0
             key = (forager.condition, id(forager._dense))
             batches.setdefault(key, []).append((forager, state))
-        for batch in batches.values():
-            _recompose_batch(view, base, batch, self.exact)
+        if self._tables is None or self._tables.view is not view:
+            self._tables = _ViewTables(view)
+        with np.errstate(divide="ignore"):  # log 0 = -inf, as _composed_log_factor allows
+            for batch in batches.values():
+                _recompose_batch(view, base, batch, self.exact, self._tables)
         self.batches += 1
         self.recomposed += len(due)
         return len(due)
@@ -190,6 +194,27 @@ def shared_groups(
     ]
 
 
+UNDERFLOW = -708.0
+"""Below this, exp(x) is subnormal or 0, which numpy's vector exp computes on a slow path."""
+ZERO_EXP = -746.0
+"""At or below this, exp(x) is 0.0 (exp(-745.14) is half the smallest subnormal)."""
+
+
+def _exp(x: np.ndarray) -> np.ndarray:
+    """``np.exp(x)`` of a C-contiguous array, bit for bit, but fast on many entries far below
+    exp's range: they go in as -inf (exp = 0), and only those with a subnormal result are
+    exponentiated again, by the same ``np.exp``. Same shape as ``x``."""
+    low = x < UNDERFLOW
+    if not low.any():
+        return np.exp(x)
+    out = np.exp(np.where(low, -np.inf, x))
+    flat = x.ravel()
+    tiny = np.flatnonzero(low.ravel() & (flat > ZERO_EXP))
+    if tiny.size:
+        out.ravel()[tiny] = np.exp(flat[tiny])
+    return out
+
+
 def _state(observation: object, n_states: int) -> int | None:
     """The state index of a valid observation, else None (act reports the error)."""
     kind = type(observation)
@@ -200,7 +225,11 @@ def _state(observation: object, n_states: int) -> int | None:
 
 
 def _recompose_batch(
-    view: object, base: object, batch: Sequence[tuple[HierarchicalForager, int]], exact: bool
+    view: object,
+    base: object,
+    batch: Sequence[tuple[HierarchicalForager, int]],
+    exact: bool,
+    tables: _ViewTables,
 ) -> None:
     """The tail of ``HierarchicalForager._refresh`` for K foragers of one condition, batched.
 
@@ -221,7 +250,7 @@ def _recompose_batch(
     sharpness = 0.0 if condition == "hier" else cfg.novelty_sharpness
     log_w = -sharpness * (counts - counts.min(axis=1, keepdims=True))
     if cfg.hierarchy == "weights" and condition in ("hier", "online"):
-        log_w += _instruction_log_factors(view, foragers, counts, exact)
+        log_w += _instruction_log_factors(view, foragers, counts, exact, tables)
     local = view.local_index[np.array([state for _, state in batch])]
     here = np.maximum(local, 0)
 
@@ -260,10 +289,10 @@ def _recompose_batch(
 
     same = False
     if (local >= 0).any():
-        near_max = _near_max_rows(view, log_w, here)
+        near_max = tables.near_max(log_w, here)
         log_w, weights, scales, same = _in_range_rows(log_w, z_here, here, near_max, local >= 0)
     else:
-        weights, scales = np.exp(log_w), np.ones(len(foragers))
+        weights, scales = _exp(log_w), np.ones(len(foragers))
     desirability = first[0] if same and first else product(weights, scales)
     for k, forager in enumerate(foragers):
         forager._weights = weights[k]
@@ -298,16 +327,23 @@ def _in_range_rows(
     k = log_w.shape[0]
     rows = np.arange(k)
     ones = np.ones(k)
-    weights = np.exp(log_w)
+    weights = _exp(log_w)
     value = z_here(rows, weights, ones)
     low = active & (value < LOW_DESIRABILITY)
     if not low.any():  # no shift: only the flush (z at the own state >= LOW_DESIRABILITY > 0)
-        floor = np.log(np.where(active & (value > 0), value, 1.0)) - FLUSH_NATS
-        flush = (log_w < floor[:, None]) & active[:, None]
+        every = active.all()
+        floor = np.log(value if every else np.where(active & (value > 0), value, 1.0))
+        floor -= FLUSH_NATS
+        flush = log_w < floor[:, None]
+        if not every:
+            flush &= active[:, None]
         if not flush.any():
             return log_w, weights, ones, True
         # exp(-inf) = 0: the flushed rows' weights without a second exp
-        return np.where(flush, -np.inf, log_w), np.where(flush, 0.0, weights), ones, False
+        log_w = log_w.copy()
+        np.copyto(log_w, -np.inf, where=flush)
+        np.copyto(weights, 0.0, where=flush)
+        return log_w, weights, ones, False
     shift = np.zeros(k)
     positive = value > 0
     log_z_here = np.where(positive, np.log(np.where(positive, value, 1.0)), 0.0)
@@ -337,24 +373,74 @@ def _in_range_rows(
     flush = (shifted < floor[:, None]) & active[:, None]
     shifted[flush] = -np.inf
     scales = np.where(active, np.exp(np.minimum(shift, LOG_TOP)), 1.0)
-    return shifted, np.exp(shifted), scales, False
+    return shifted, _exp(shifted), scales, False
 
 
-def _near_max_rows(view: object, log_w: np.ndarray, here: np.ndarray) -> np.ndarray:
-    """``HierarchicalForager._near_max`` for K rows: shape (K,) of (K, n) ``log_w``."""
-    k = log_w.shape[0]
-    own = log_w[np.arange(k), here]
-    membership = view.membership[0] if view.membership else None
-    if membership is None or membership.shape[1] == 0 or membership.shape[0] != log_w.shape[1]:
-        return own
-    columns = membership[:, np.argmax(membership[here], axis=1)].T  # (K, n)
-    pool = (columns >= 0.5 * columns.max(axis=1, keepdims=True)) & np.isfinite(log_w)
-    best = np.where(pool, log_w, -np.inf).max(axis=1)
-    return np.where(pool.any(axis=1), best, own)
+class _ViewTables:
+    """Per-view lookups of the batch that depend on a forager's state only, built lazily with
+    the per-forager code's own expressions (so they are exact in both modes).
+
+    * ``positions(local)``: ``HierarchicalForager._higher_positions`` of a forager at local
+      state ``local`` (-1 for None), one int per layer.
+    * ``near_max(log_w, here)``: ``HierarchicalForager._near_max`` of K rows, from the pool of
+      states (a boolean row per subtask) whose membership is at least half the subtask's peak.
+    """
+
+    def __init__(self, view: object) -> None:
+        self.view = view
+        self._positions: dict[int, list[int]] = {}
+        self._subtask: dict[int, int] = {}  # local state -> its main layer-0 subtask
+        self._pools: dict[int, np.ndarray] = {}  # subtask -> (n,) bool
+        membership = view.membership[0] if view.membership else None
+        self._membership = (
+            membership if membership is not None and membership.shape[1] > 0 else None
+        )
+
+    def positions(self, local: int) -> list[int]:
+        row = self._positions.get(local)
+        if row is None:
+            view = self.view
+            row = [local if local >= 0 else -1]
+            p = None
+            for layer in range(1, len(view.layers)):
+                occupancy = view.occupancy[layer - 1]
+                if p is None:
+                    p = occupancy[local] if local >= 0 else occupancy.sum(axis=0)
+                else:
+                    p = p @ occupancy
+                row.append(int(np.argmax(p)) if p.size and p.max() > 0 else -1)
+            self._positions[local] = row
+        return row
+
+    def near_max(self, log_w: np.ndarray, here: np.ndarray) -> np.ndarray:
+        """Shape (K,) for (K, n) ``log_w`` and own states ``here`` (K,)."""
+        k = log_w.shape[0]
+        own = log_w[np.arange(k), here]
+        membership = self._membership
+        if membership is None or membership.shape[0] != log_w.shape[1]:
+            return own
+        pools = []
+        for state in here.tolist():
+            subtask = self._subtask.get(state)
+            if subtask is None:
+                subtask = self._subtask[state] = int(np.argmax(membership[state]))
+            pool = self._pools.get(subtask)
+            if pool is None:
+                column = membership[:, subtask]
+                pool = self._pools[subtask] = column >= 0.5 * column.max()
+            pools.append(pool)
+        pool = np.stack(pools)
+        pool &= np.isfinite(log_w)
+        best = np.where(pool, log_w, -np.inf).max(axis=1)
+        return np.where(pool.any(axis=1), best, own)
 
 
 def _instruction_log_factors(
-    view: object, foragers: Sequence[HierarchicalForager], counts: np.ndarray, exact: bool
+    view: object,
+    foragers: Sequence[HierarchicalForager],
+    counts: np.ndarray,
+    exact: bool,
+    tables: _ViewTables,
 ) -> np.ndarray:
     """``_instruction_log_factor`` of K foragers, shape (K, n_0), from their (K, n_0) counts.
 
@@ -375,7 +461,8 @@ def _instruction_log_factors(
             occupancy.append(np.stack([occ @ row for row in occupancy[layer - 1]]))
         else:
             occupancy.append(occupancy[layer - 1] @ view.occupancy[layer - 1])
-    positions = _higher_positions_rows(view, foragers, exact)  # (n_layers, K), -1: none
+    local = view.local_index[np.array([f._here for f in foragers])].tolist()
+    positions = np.array([tables.positions(state) for state in local]).T  # (n_layers, K)
     u: list[np.ndarray | None] = [None] * len(layers)
     for layer in range(len(layers) - 1, 0, -1):
         model = layers[layer]
@@ -434,41 +521,22 @@ def _layer_rows(
     return z
 
 
-def _higher_positions_rows(
-    view: object, foragers: Sequence[HierarchicalForager], exact: bool
-) -> np.ndarray:
-    """``_higher_positions`` of K foragers: shape (n_layers, K), -1 where None."""
-    k = len(foragers)
-    local = view.local_index[np.array([f._here for f in foragers])]  # -1: not modelled
-    out = np.full((len(view.layers), k), -1, dtype=np.int64)
-    out[0] = local
-    p = None
-    for layer in range(1, len(view.layers)):
-        occupancy = view.occupancy[layer - 1]
-        if p is None:
-            p = occupancy[np.maximum(local, 0)]
-            outside = local < 0
-            if outside.any():
-                p[outside] = occupancy.sum(axis=0)
-        elif exact:
-            p = np.stack([row @ occupancy for row in p])
-        else:
-            p = p @ occupancy
-        if p.shape[1]:
-            out[layer] = np.where(p.max(axis=1) > 0, np.argmax(p, axis=1), -1)
-    return out
-
-
 def _composed_log_factors(
     membership: np.ndarray, upper: np.ndarray, kappa: float, exact: bool
 ) -> np.ndarray:
-    """``_composed_log_factor`` of K rows of ``upper`` (K, m): kappa log(D u / max D u), (K, n).
-    ``exact``: D u row by row."""
+    """``_composed_log_factor`` of K rows of ``upper`` (K, m): kappa log(D u / max D u), (K, n),
+    0 for a row whose drive has no positive peak. The same ufuncs in place (the caller ignores
+    divide-by-zero: log 0 = -inf). ``exact``: D u row by row."""
     drive = np.stack([membership @ u for u in upper]) if exact else upper @ membership.T
     if drive.shape[1] == 0:
         return np.zeros(drive.shape)
     peak = drive.max(axis=1, keepdims=True)
     ok = peak > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        factor = kappa * np.maximum(np.log(drive / peak), -1e5 / max(kappa, 1.0))
-    return np.where(ok, factor, 0.0)
+    every = ok.all()
+    np.divide(drive, peak if every else np.where(ok, peak, 1.0), out=drive)
+    np.log(drive, out=drive)
+    np.maximum(drive, -1e5 / max(kappa, 1.0), out=drive)
+    np.multiply(kappa, drive, out=drive)
+    if not every:
+        drive[~ok[:, 0]] = 0.0
+    return drive
