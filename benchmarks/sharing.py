@@ -5,7 +5,11 @@
    of ``play_foragers`` (K agent-steps each) timed end to end, growth included. The K values
    are interleaved in rounds and the best round is kept. Target: 8 sharing foragers reach
    >= 70% of 8 times the single forager's rate, i.e. ``rate(8) / (8 rate(1)) >= 0.7`` in
-   agent-steps per second.
+   agent-steps per second. ``--batching`` picks how ``play_foragers`` recomposes the
+   foragers of one library (``mlmdp_marl.agents.batched``): ``gemm`` (the default: one
+   W Z^T GEMM per step for all due foragers; z changes in its last bits), ``exact`` (batched
+   bookkeeping, each forager's own GEMVs: bit-identical to the unbatched run) or ``off``
+   (every forager recomposes itself in ``act``, as before the batching).
 
 2. Memory. A generated map of 10 x 10 rooms of 10 x 10 cells (111 x 111 cells, 10,180
    states). The library is fed, through its public ``record``/``commit``, the transitions of
@@ -39,6 +43,7 @@ Usage (from the repository root)::
     python benchmarks/sharing.py --quick     # ~30 s smoke run
     python benchmarks/sharing.py --skip-memory --steps 20000
     python benchmarks/sharing.py --skip-throughput --out benchmarks/sharing_memory.json
+    python benchmarks/sharing.py --skip-memory --batching exact
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_name] = "1"
 
 import argparse  # noqa: E402
+import functools  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
@@ -66,6 +72,8 @@ sys.path.insert(0, str(_ROOT))
 import numpy as np  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
+from mlmdp_marl.agents import batched  # noqa: E402
+from mlmdp_marl.experiments import episodes  # noqa: E402
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers  # noqa: E402
 from mlmdp_marl.online import OnlineConfig  # noqa: E402
 
@@ -77,6 +85,17 @@ TARGET_SHARE = 0.7
 GRID_ROOMS, ROOM_SIDE = 10, 10  # 111 x 111 cells, 10,180 states
 SIZES = {25: (1250, 2500, 5000, 10_180), 100: (5000, 10_180)}
 QUICK_SIZES = {25: (500, 1000, 2000), 100: (2000,)}
+BATCHING = ("gemm", "exact", "off")
+
+
+def set_batching(mode: str) -> None:
+    """Make ``play_foragers`` batch shared foragers' recompositions as ``mode`` says."""
+    if mode not in BATCHING:
+        raise ValueError(f"batching must be one of {BATCHING}; got {mode!r}")
+    if mode == "off":
+        episodes.shared_groups = lambda *args, **kwargs: []
+    else:
+        episodes.shared_groups = functools.partial(batched.shared_groups, exact=mode == "exact")
 
 
 # ----------------------------------------------------------------------------- throughput
@@ -427,8 +446,15 @@ def main() -> int:
     parser.add_argument(
         "--memory-child", nargs=2, type=int, metavar=("N", "K"), help=argparse.SUPPRESS
     )
+    parser.add_argument(
+        "--batching",
+        choices=BATCHING,
+        default="gemm",
+        help="shared foragers' recomposition: one GEMM (default), exact batches, or off",
+    )
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
+    set_batching(args.batching)
     if args.memory_child:
         with threadpool_limits(limits=1):
             print(json.dumps(memory_child(*args.memory_child)))
@@ -443,7 +469,10 @@ def main() -> int:
     rows, share8, share8_cpu, met = [], None, None, None
     if not args.skip_throughput:
         with threadpool_limits(limits=1):
-            print(f"throughput: {steps:,} env steps per run, {N_ROOMS} rooms, best of {rounds}")
+            print(
+                f"throughput: {steps:,} env steps per run, {N_ROOMS} rooms, best of {rounds}, "
+                f"batching {args.batching}"
+            )
             rows = bench_sharing(steps, rounds)
         print()
         print(
@@ -525,6 +554,7 @@ def main() -> int:
         "seed": SEED,
         "blas_threads": 1,
         "target_share": TARGET_SHARE,
+        "batching": args.batching,
         "share_8": share8,
         "share_8_cpu": share8_cpu,
         "target_met": met,
