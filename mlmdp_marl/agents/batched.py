@@ -122,6 +122,9 @@ class SharedRecomposition:
         interval = view.config.higher_interval
         due: list[tuple[HierarchicalForager, int]] = []
         next_due = step + interval
+        if self._tables is None or self._tables.view is not view:
+            self._tables = _ViewTables(view)
+        rows = self._tables.rows
         for (forager, joins), agent in zip(self._members, self.agents, strict=True):
             if step <= joins:
                 next_due = min(next_due, joins + 1)
@@ -131,6 +134,8 @@ class SharedRecomposition:
                 continue  # act raises on it
             if view is not forager._view:
                 forager._bind(view)
+                # act's per-state rows are a function of (view, state): one dict for the group
+                forager._rows = rows
             if forager._version != view.version or forager._since_refresh >= interval:
                 due.append((forager, state))
             else:
@@ -148,8 +153,6 @@ class SharedRecomposition:
             forager._since_refresh = 0
             key = (forager.condition, id(forager._dense))
             batches.setdefault(key, []).append((forager, state))
-        if self._tables is None or self._tables.view is not view:
-            self._tables = _ViewTables(view)
         with np.errstate(divide="ignore"):  # log 0 = -inf, as _composed_log_factor allows
             for batch in batches.values():
                 _recompose_batch(view, base, batch, self.exact, self._tables)
@@ -384,10 +387,12 @@ class _ViewTables:
       state ``local`` (-1 for None), one int per layer.
     * ``near_max(log_w, here)``: ``HierarchicalForager._near_max`` of K rows, from the pool of
       states (a boolean row per subtask) whose membership is at least half the subtask's peak.
+    * ``rows``: the members' ``_rows`` (act's per-state rows), one dict for all of them.
     """
 
     def __init__(self, view: object) -> None:
         self.view = view
+        self.rows: dict[int, tuple] = {}  # HierarchicalForager._rows, shared by the group
         self._positions: dict[int, list[int]] = {}
         self._subtask: dict[int, int] = {}  # local state -> its main layer-0 subtask
         self._pools: dict[int, np.ndarray] = {}  # subtask -> (n,) bool
