@@ -207,6 +207,8 @@ def _exp(x: np.ndarray) -> np.ndarray:
     """``np.exp(x)`` of a C-contiguous array, bit for bit, but fast on many entries far below
     exp's range: they go in as -inf (exp = 0), and only those with a subnormal result are
     exponentiated again, by the same ``np.exp``. Same shape as ``x``."""
+    if x.size < 1024:  # the slow path costs less than the detour
+        return np.exp(x)
     low = x < UNDERFLOW
     if not low.any():
         return np.exp(x)
@@ -249,7 +251,7 @@ def _recompose_batch(
     dense = foragers[0]._dense
     cfg = view.config
     condition = foragers[0].condition
-    counts = np.stack([f._counts(view)[base.states] for f in foragers])  # (K, n)
+    counts = np.stack([f._counts(view) for f in foragers]).take(base.states, axis=1)  # (K, n)
     sharpness = 0.0 if condition == "hier" else cfg.novelty_sharpness
     log_w = -sharpness * (counts - counts.min(axis=1, keepdims=True))
     if cfg.hierarchy == "weights" and condition in ("hier", "online"):
