@@ -111,7 +111,9 @@ class OnlineConfig:
             "library" (every k^0 states new to the library, in discovery order, whoever found
             them, seeded on those states), "creator" (born as with "library", but seeded on the
             last k^0 states that its creator, the forager whose discovery completed the k^0,
-            found: they lie together even when foragers explore far apart) or "forager" (born
+            found: they lie together even when foragers explore far apart), "creator_block"
+            (born as with "library", seeded on those of the library's last k^0 discoveries that
+            the creator made) or "forager" (born
             every k^0 states that one forager found, seeded on them; a forager's last partial
             block makes no subtask). With one forager all three are the same, bit for bit.
         higher_interval: a forager's steps between recomputations of its composed task (T_hl).
@@ -199,9 +201,10 @@ class OnlineConfig:
             raise ValueError(
                 f"higher_reward must be 'constant' or 'accumulated'; got {self.higher_reward!r}"
             )
-        if self.birth_scope not in ("library", "creator", "forager"):
+        if self.birth_scope not in ("library", "creator", "creator_block", "forager"):
             raise ValueError(
-                f"birth_scope must be 'library', 'creator' or 'forager'; got {self.birth_scope!r}"
+                "birth_scope must be 'library', 'creator', 'creator_block' or 'forager'; got "
+                f"{self.birth_scope!r}"
             )
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")

@@ -228,6 +228,7 @@ class SharedTaskLibrary:
         # ("creator": its last k^0 discoveries), and each layer-0 subtask's birth block
         self._forager_new: dict[str, list[int]] = {}
         self._birth_states: list[list[int]] = []
+        self._block_found: list[tuple[int, str]] = []  # "creator_block": (state, forager)
         self._users: list[set[str]] = []  # per layer-0 subtask
         self._room_order: list[int] = []  # given rooms (subtask_rooms): labels in birth order
         self._room_born: set[int] = set()  # the same labels, for the per-state lookup
@@ -413,6 +414,13 @@ class SharedTaskLibrary:
             if born:
                 self._birth_states.append(found)
                 self._forager_new[agent] = []
+        elif layer == 0 and self.config.birth_scope == "creator_block":
+            self._block_found.append((int(state), agent))
+            self._genesis_counter[0] += 1
+            born = self._genesis_counter[0] >= self.config.genesis_factors[0]
+            if born:
+                self._birth_states.append([s for s, a in self._block_found if a == agent])
+                self._block_found = []
         elif layer == 0 and self.config.birth_scope == "creator":
             recent = self._forager_new.setdefault(agent, [])
             recent.append(int(state))
@@ -609,6 +617,7 @@ class SharedTaskLibrary:
             "room_order": list(self._room_order),
             "forager_new": {agent: list(found) for agent, found in self._forager_new.items()},
             "birth_states": [list(block) for block in self._birth_states],
+            "block_found": [[state, agent] for state, agent in self._block_found],
             "nmf_memo": [
                 None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
                 for m in self._nmf_memo
@@ -741,6 +750,7 @@ class SharedTaskLibrary:
             for agent, found in header.get("forager_new", {}).items()
         }
         self._birth_states = [[int(x) for x in block] for block in header.get("birth_states", [])]
+        self._block_found = [(int(x), str(a)) for x, a in header.get("block_found", [])]
         for layer in header["factor_layers"]:
             self._factors[layer] = FactorPair(
                 np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])

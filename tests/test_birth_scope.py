@@ -30,7 +30,7 @@ def _run(config: OnlineConfig, n_agents: int, steps: int, seed: int = 3):
     return result, next(iter(libraries.values()))
 
 
-@pytest.mark.parametrize("scope", ["creator", "forager"])
+@pytest.mark.parametrize("scope", ["creator", "creator_block", "forager"])
 def test_one_forager_gets_the_same_run_bit_for_bit(scope):
     by_library, library_a = _run(OnlineConfig(birth_scope="library"), 1, 1500)
     by_scope, library_b = _run(OnlineConfig(birth_scope=scope), 1, 1500)
@@ -82,6 +82,14 @@ def test_creator_scope_keeps_the_library_births_and_seeds_on_the_creator():
     assert set(states[column == column.max()].tolist()) == set(right[:3])  # seeded there
 
 
+def test_creator_block_scope_seeds_on_the_creators_share_of_the_block():
+    config = OnlineConfig(genesis_factors=(6, 2), birth_scope="creator_block", refresh_interval=1)
+    library, left, right = _two_explorers(config)
+    # blocks (L0 L1 R0 R1 L2 R2) (L3 R3 L4 R4 L5 R5) ...: each completed by b, b's share seeded
+    assert library.subtask_creators(0) == ("b", "b", "b", "b")
+    assert library._birth_states == [right[:3], right[3:6], right[6:9], right[9:12]]
+
+
 def test_library_scope_interleaves_the_foragers_discoveries():
     config = OnlineConfig(genesis_factors=(6, 2), birth_scope="library", refresh_interval=1)
     library, left, right = _two_explorers(config)
@@ -91,7 +99,7 @@ def test_library_scope_interleaves_the_foragers_discoveries():
     assert boosted & set(left) and boosted & set(right)  # the contrast the option fixes
 
 
-@pytest.mark.parametrize("scope", ["creator", "forager"])
+@pytest.mark.parametrize("scope", ["creator", "creator_block", "forager"])
 def test_birth_scopes_are_independent_of_the_record_order(scope):
     config = OnlineConfig(genesis_factors=(3, 2), birth_scope=scope, nmf_interval=20)
     passive, moves, agents = env_tables(rooms_env(n_agents=3))
@@ -104,7 +112,9 @@ def test_birth_scopes_are_independent_of_the_record_order(scope):
 
 
 def test_bad_birth_scope_is_rejected():
-    with pytest.raises(ValueError, match="birth_scope must be 'library', 'creator' or 'forager'"):
+    with pytest.raises(
+        ValueError, match="birth_scope must be 'library', 'creator', 'creator_block' or 'forager'"
+    ):
         OnlineConfig(birth_scope="agent")
 
 

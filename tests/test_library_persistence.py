@@ -47,6 +47,9 @@ CONFIGS = {
     ),
     "forager-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="forager"),
     "creator-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="creator"),
+    "creator-block-births": OnlineConfig(
+        genesis_factors=(3, 2), nmf_interval=20, birth_scope="creator_block"
+    ),
 }
 
 

@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--birth-scope",
         default="library",
-        choices=("library", "creator", "forager"),
+        choices=("library", "creator", "creator_block", "forager"),
         help="whose k^0 discoveries make and seed a subtask (OnlineConfig.birth_scope; library)",
     )
     parser.add_argument("--no-sweeper", action="store_true", help="skip the sweeper reference")
