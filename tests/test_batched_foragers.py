@@ -279,3 +279,48 @@ def test_fast_exp_is_numpy_exp_bit_for_bit() -> None:
         assert np.array_equal(np.signbit(got), np.signbit(expected))
     edges = np.linspace(-760.0, -700.0, 600_001)
     assert np.array_equal(batched._exp(edges), np.exp(edges))
+
+
+def test_in_range_rows_is_in_range_row_by_row() -> None:
+    """_in_range_rows (with exact row products) = hierarchical._in_range on each row, through
+    every branch: in range, flushed, lifted (z tiny), z = 0 then lifted, z = 0 twice."""
+    from mlmdp_marl.agents.hierarchical import _in_range
+
+    rng = np.random.default_rng(1)
+    n = 40
+    dense = np.asfortranarray(rng.random((n, n)) ** 8 * np.exp(-rng.random((n, n)) * 600))
+    frontier = rng.random(n) * 1e-3
+    frontier[:20] = 0.0
+    log_w = -rng.random((7, n)) * 300
+    log_w[1] -= 500.0  # z tiny at its state: lifted
+    log_w[2, :] = -np.inf
+    log_w[2, 30:] = -800.0  # z = 0 at state 3 (its row of Z ignores 30..): lifted from the top
+    log_w[3, :] = -np.inf  # nothing finite: z stays 0, near_max decides
+    log_w[5] -= 1000.0
+    dense[3, 30:] = 0.0
+    here = np.array([0, 5, 3, 7, 9, 11, 13])
+    active = np.array([True, True, True, True, False, True, True])
+    near_max = np.array([-1.0, -600.0, -800.0, -5.0, 0.0, -1000.0, np.inf])
+
+    def z_here(rows, weights, scales):
+        z = np.stack(
+            [dense @ w + s * frontier for w, s in zip(weights, scales.tolist(), strict=True)]
+        )
+        return z[np.arange(rows.size), here[rows]]
+
+    with np.errstate(divide="ignore", over="ignore"):
+        got_log, got_w, got_scale, _ = batched._in_range_rows(
+            log_w.copy(), z_here, here, near_max, active
+        )
+        for k in range(7):
+            if not active[k]:
+                assert np.array_equal(got_log[k], log_w[k]) and got_scale[k] == 1.0
+                continue
+
+            def solve(weights, scale):
+                return dense @ weights + scale * frontier
+
+            want_log, want_scale, _ = _in_range(log_w[k], solve, int(here[k]), near_max[k])
+            assert np.array_equal(got_log[k], want_log), k
+            assert np.array_equal(got_w[k], np.exp(want_log)), k
+            assert got_scale[k] == want_scale, k

@@ -312,7 +312,7 @@ def _in_range_rows(
     here: np.ndarray,
     near_max: np.ndarray,
     active: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """:func:`~mlmdp_marl.agents.hierarchical._in_range` for K rows at once.
 
     Args:
@@ -327,42 +327,58 @@ def _in_range_rows(
         (log weights (K, n), weights = exp(log weights) (K, n), frontier scales (K,),
         unchanged): the shift, the clip at exp(LOG_TOP) and the flush below exp(-FLUSH_NATS)
         of z at the own state, row by row as in _in_range; ``unchanged`` is True when no row
-        moved (then the first call of ``z_here`` already saw the final weights).
+        moved (then the first call of ``z_here`` already saw the final weights). Rows with z
+        in range at their state are only flushed; the few far below it (:func:`_lift_rows`)
+        are shifted on their own.
     """
     k = log_w.shape[0]
-    rows = np.arange(k)
     ones = np.ones(k)
     weights = _exp(log_w)
-    value = z_here(rows, weights, ones)
+    value = z_here(np.arange(k), weights, ones)
     low = active & (value < LOW_DESIRABILITY)
-    if not low.any():  # no shift: only the flush (z at the own state >= LOW_DESIRABILITY > 0)
-        every = active.all()
-        floor = np.log(value if every else np.where(active & (value > 0), value, 1.0))
-        floor -= FLUSH_NATS
-        flush = log_w < floor[:, None]
-        if not every:
-            flush &= active[:, None]
-        if not flush.any():
-            return log_w, weights, ones, True
-        # exp(-inf) = 0: the flushed rows' weights without a second exp
+    calm = active & ~low  # z at the own state >= LOW_DESIRABILITY > 0: no shift, only the flush
+    every = calm.all()
+    floor = np.log(value if every else np.where(calm, value, 1.0))
+    floor -= FLUSH_NATS
+    flush = log_w < floor[:, None]
+    if not every:
+        flush &= calm[:, None]
+    unchanged = not flush.any()
+    if not unchanged:  # exp(-inf) = 0: the flushed weights without a second exp
         log_w = log_w.copy()
         np.copyto(log_w, -np.inf, where=flush)
         np.copyto(weights, 0.0, where=flush)
-        return log_w, weights, ones, False
-    shift = np.zeros(k)
+    if not low.any():
+        return log_w, weights, ones, unchanged
+    rows = np.flatnonzero(low)
+    lifted, scales_low = _lift_rows(log_w[rows], value[rows], near_max[rows], rows, z_here)
+    if unchanged:
+        log_w = log_w.copy()
+    log_w[rows] = lifted
+    weights[rows] = _exp(lifted)
+    scales = ones.copy()
+    scales[rows] = scales_low
+    return log_w, weights, scales, False
+
+
+def _lift_rows(
+    log_w: np.ndarray, value: np.ndarray, near_max: np.ndarray, rows: np.ndarray, z_here: object
+) -> tuple[np.ndarray, np.ndarray]:
+    """_in_range's shift for m rows whose z at the own state ``value`` (m,) is below
+    LOW_DESIRABILITY: log weights (m, n) -> (shifted, clipped and flushed log weights (m, n),
+    frontier scales (m,)). ``rows``: their indices for ``z_here``."""
     positive = value > 0
     log_z_here = np.where(positive, np.log(np.where(positive, value, 1.0)), 0.0)
     finite = np.isfinite(log_w)
     top = np.where(finite, log_w, -np.inf).max(axis=1)
     top = np.where(finite.any(axis=1), top, 0.0)
-    lifted = low & positive
-    shift = np.where(lifted, np.minimum(-log_z_here, LOG_TOP - top), shift)
-    log_z_here = np.where(lifted, log_z_here + shift, log_z_here)
-    zero = np.flatnonzero(low & ~positive)
+    shift = np.where(positive, np.minimum(-log_z_here, LOG_TOP - top), 0.0)
+    log_z_here = np.where(positive, log_z_here + shift, log_z_here)
+    zero = np.flatnonzero(~positive)
     if zero.size:  # z = 0 at the own state: put the largest weight at exp(LOG_TOP), solve again
         shift[zero] = LOG_TOP - top[zero]
         again = z_here(
-            zero,
+            rows[zero],
             np.exp(log_w[zero] + shift[zero, None]),
             np.exp(np.minimum(shift[zero], LOG_TOP)),
         )
@@ -375,10 +391,8 @@ def _in_range_rows(
     floor = log_z_here - FLUSH_NATS
     shifted = np.minimum(log_w + shift[:, None], LOG_TOP)
     shifted = np.where((shift != 0)[:, None], shifted, log_w)
-    flush = (shifted < floor[:, None]) & active[:, None]
-    shifted[flush] = -np.inf
-    scales = np.where(active, np.exp(np.minimum(shift, LOG_TOP)), 1.0)
-    return shifted, _exp(shifted), scales, False
+    shifted[shifted < floor[:, None]] = -np.inf
+    return shifted, np.exp(np.minimum(shift, LOG_TOP))
 
 
 class _ViewTables:
