@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from library_fixtures import SMALL_CONFIG, rooms_env
 
-from mlmdp_marl.agents import batched
+from mlmdp_marl.agents import batched_rows
 from mlmdp_marl.agents.batched import SharedRecomposition, shared_groups
 from mlmdp_marl.agents.random_walker import RandomWalker
 from mlmdp_marl.experiments import episodes
@@ -274,11 +274,11 @@ def test_fast_exp_is_numpy_exp_bit_for_bit() -> None:
         x[0, :5] = [-np.inf, np.inf, np.nan, -708.0, -745.5]
         with np.errstate(over="ignore"):
             expected = np.exp(x)
-            got = batched._exp(x)
+            got = batched_rows._exp(x)
         assert np.array_equal(got, expected, equal_nan=True)
         assert np.array_equal(np.signbit(got), np.signbit(expected))
     edges = np.linspace(-760.0, -700.0, 600_001)
-    assert np.array_equal(batched._exp(edges), np.exp(edges))
+    assert np.array_equal(batched_rows._exp(edges), np.exp(edges))
 
 
 def test_in_range_rows_is_in_range_row_by_row() -> None:
@@ -309,7 +309,7 @@ def test_in_range_rows_is_in_range_row_by_row() -> None:
         return z[np.arange(rows.size), here[rows]]
 
     with np.errstate(divide="ignore", over="ignore"):
-        got_log, got_w, got_scale, _ = batched._in_range_rows(
+        got_log, got_w, got_scale, _ = batched_rows._in_range_rows(
             log_w.copy(), z_here, here, near_max, active
         )
         for k in range(7):
