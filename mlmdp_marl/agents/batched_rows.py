@@ -166,7 +166,7 @@ def _in_range_rows(
         np.copyto(weights, 0.0, where=flush)
     if not low.any():
         return log_w, weights, ones, unchanged
-    rows = np.flatnonzero(low)
+    rows = low.nonzero()[0]
     lifted, scales_low = _lift_rows(log_w[rows], value[rows], near_max[rows], rows, z_here)
     if unchanged:
         log_w = log_w.copy()
@@ -190,7 +190,7 @@ def _lift_rows(
     top = np.where(finite.any(axis=1), top, 0.0)
     shift = np.where(positive, np.minimum(-log_z_here, LOG_TOP - top), 0.0)
     log_z_here = np.where(positive, log_z_here + shift, log_z_here)
-    zero = np.flatnonzero(~positive)
+    zero = (~positive).nonzero()[0]
     if zero.size:  # z = 0 at the own state: put the largest weight at exp(LOG_TOP), solve again
         shift[zero] = LOG_TOP - top[zero]
         again = z_here(
@@ -352,8 +352,8 @@ def _layer_rows(
             z = np.maximum(model.lu.solve(np.asfortranarray(rhs.T)), 0.0).T
     z += model.frontier_desirability
     if scales is not None:
-        moved = np.flatnonzero(scales != 1.0)
-        if moved.size:
+        moved = scales != 1.0
+        if moved.any():
             z[moved] += (scales[moved] - 1.0)[:, None] * model.frontier_desirability
     return z
 
