@@ -324,3 +324,13 @@ def test_in_range_rows_is_in_range_row_by_row() -> None:
             assert np.array_equal(got_log[k], want_log), k
             assert np.array_equal(got_w[k], np.exp(want_log)), k
             assert got_scale[k] == want_scale, k
+
+
+@pytest.mark.parametrize("shape", [(8, 519, 519), (2, 50, 50), (8, 3000, 40), (3, 700, 1)])
+def test_gemm_blocks_is_the_product(shape) -> None:
+    k, n, m = shape
+    rng = np.random.default_rng(k + n + m)
+    weights, basis = rng.random((k, n)), np.asfortranarray(rng.random((m, n)))
+    got = batched_rows._gemm_blocks(weights, basis.T)
+    assert got.shape == (k, m)
+    np.testing.assert_allclose(got, weights @ basis.T, rtol=1e-13)

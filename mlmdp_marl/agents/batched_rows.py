@@ -28,6 +28,28 @@ ZERO_EXP = -746.0
 """At or below this, exp(x) is 0.0 (exp(-745.14) is half the smallest subnormal)."""
 
 
+SMALL_GEMM = 1_000_000
+"""OpenBLAS multiplies matrices with M N K up to 100^3 without packing them (its small-matrix
+kernels): for K = 8 foragers on 519 states, three such GEMMs take ~130 us, one takes ~175."""
+MAX_BLOCKS = 8
+
+
+def _gemm_blocks(weights: np.ndarray, basis_t: np.ndarray) -> np.ndarray:
+    """``weights @ basis_t``, (K, n) @ (n, m) -> (K, m), as at most MAX_BLOCKS GEMMs over
+    column blocks of ``basis_t`` small enough for SMALL_GEMM (one GEMM when that needs more)."""
+    k, n = weights.shape
+    m = basis_t.shape[1]
+    width = max(1, SMALL_GEMM // max(1, k * n))
+    blocks = -(-m // width)
+    if blocks <= 1 or blocks > MAX_BLOCKS:
+        return weights @ basis_t
+    out = np.empty((k, m))
+    edges = np.linspace(0, m, blocks + 1).astype(np.int64).tolist()
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        np.matmul(weights, basis_t[:, a:b], out=out[:, a:b])
+    return out
+
+
 def _exp(x: np.ndarray) -> np.ndarray:
     """``np.exp(x)`` of a C-contiguous array, bit for bit, but fast on many entries far below
     exp's range: they go in as -inf (exp = 0), and only those with a subnormal result are
@@ -79,7 +101,7 @@ def recompose_batch(
     if dense is not None and not exact:
 
         def product(weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
-            z = weights @ dense.T  # (K, n): one GEMM
+            z = _gemm_blocks(weights, dense.T)  # (K, n): one GEMM, in column blocks
             z += scales[:, None] * frontier
             return z
 
