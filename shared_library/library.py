@@ -21,6 +21,7 @@ import os
 import tempfile
 from collections import deque
 from dataclasses import dataclass, field
+from math import isfinite as _isfinite
 
 import numpy as np
 import scipy.sparse as sp
@@ -325,6 +326,27 @@ class SharedTaskLibrary:
             raise ValueError(f"unknown forager {agent!r}; known: {list(self._agents)}")
         if experience is None:
             return
+        if type(experience) is Experience:  # the common case, checked in a few exact tests
+            state, state_next, reward = (
+                experience.state,
+                experience.state_next,
+                experience.reward,
+            )
+            n = self.n_states
+            if (
+                type(state) is int
+                and type(state_next) is int
+                and type(reward) is float
+                and 0 <= state < n
+                and 0 <= state_next < n
+                and _isfinite(reward)
+            ):
+                queue = self._pending.get(agent)
+                if queue is None:
+                    self._pending[agent] = [experience]
+                else:
+                    queue.append(experience)
+                return
         if not isinstance(experience, Experience):
             raise TypeError(f"experience must be an Experience; got {type(experience).__name__}")
         for name in ("state", "state_next"):
@@ -346,9 +368,22 @@ class SharedTaskLibrary:
         """Apply queued records in sorted forager order, grow and refresh; return the version."""
         pending, self._pending = self._pending, {}
         changed = False
+        is_seen, counts, buffer = self._is_seen, self._shared_counts, self._buffer
         for agent in sorted(pending):
             for experience in pending[agent]:
-                changed |= self._apply(agent, experience)
+                state_next = int(experience.state_next)
+                if not (is_seen[int(experience.state)] and is_seen[state_next]):
+                    changed |= self._apply(agent, experience)  # a state seen for the first time
+                    continue
+                # _apply of a transition between seen states (nothing new: no genesis)
+                counts[state_next] += 1.0
+                if buffer is not None:
+                    buffer.append(state_next)
+                main = self._main_subtask
+                if main is not None:
+                    subtask = main[state_next]
+                    if subtask >= 0:
+                        self._users[subtask].add(agent)
         self._step += 1
         cfg = self.config
         waiting = len(self._seen) - self._n_modelled

@@ -23,7 +23,9 @@ from __future__ import annotations
 
 from bisect import bisect_right
 from collections.abc import Callable
+from itertools import accumulate as _accumulate
 from math import isfinite
+from operator import mul as _mul
 
 import numpy as np
 
@@ -239,7 +241,7 @@ class HierarchicalForager:
         row = self._rows.get(state)
         if row is None:
             row = self._row(view, state)
-        n, probs, actions, index, modelled = row[:5]
+        n, probs, actions, index, modelled, _, _, _ = row
         if self._passive:
             # a = p: the composed task is never read, so it is not recomposed either
             if n > _FAST_ROW:
@@ -259,7 +261,7 @@ class HierarchicalForager:
             z = desirability[index].tolist()
         else:
             z = self._frontier_row(view, row, desirability)
-        weights = [p * v for p, v in zip(probs, z, strict=True)]
+        weights = list(map(_mul, probs, z))  # p * z: z has one entry per row entry
         total = weights[0]
         for w in weights[1:]:
             total += w
@@ -272,8 +274,14 @@ class HierarchicalForager:
         if self._mixture:
             return actions[self._mixture_fast(view, state, row, explore)]
         alpha = self._alpha
-        if alpha == 0.0:  # 0 p + 1 e = e exactly (e >= +0)
-            return actions[_draw(explore, self.rng)]
+        if alpha == 0.0:  # 0 p + 1 e = e exactly (e >= +0); _draw inlined
+            cumulative = list(_accumulate(explore))  # left to right, as _draw's loop
+            target = self.rng.random() * cumulative[-1]
+            if min(explore) < 0:
+                index = int(np.searchsorted(np.array(cumulative), target, side="right"))
+            else:
+                index = bisect_right(cumulative, target)
+            return actions[index if index < n - 1 else n - 1]
         beta = 1.0 - alpha
         return actions[
             _draw([alpha * p + beta * e for p, e in zip(probs, explore, strict=True)], self.rng)
