@@ -4,17 +4,21 @@ Passive dynamics are *reversible* among interior states when some weights pi > 0
 
     pi_i p(j|i) = pi_j p(i|j)      for every step i -> j between interior states i != j,
 
-as on any grid or graph whose passive dynamics are uniform over each state's moves (pi_i = the
-number of moves). Then the first-exit system of (E2) is diagonally similar to a symmetric one:
-with ``C = diag(pi / m)`` (``m = exp(r / lambda)``),
+as on any grid or graph whose passive dynamics are uniform over each state's moves and whose
+moves can all be reversed (pi_i = the number of moves). Then the first-exit system of (E2) is
+diagonally similar to a symmetric one: with ``C = diag(pi / m)`` (``m = exp(r / lambda)``),
 
     C (I - M R_WW) = diag(pi / m) - Pi R_WW       (symmetric: off-diagonals -pi_i p(j|i)),
 
 a symmetric nonsingular M-matrix wherever ``I - M R_WW`` is a nonsingular M-matrix, hence
-positive definite. Its LDL^T factorisation (``qdldl``: AMD ordering, no pivoting) costs about a
-third of SuperLU's LU of the same window and keeps the LU's exactness argument: L has
-non-positive off-diagonals and D > 0, so with a non-negative right-hand side both triangular
-solves add non-negative terms only (no cancellation).
+positive definite. Its LDL^T factorisation (``qdldl``: AMD ordering, no pivoting) took 0.35-0.7x
+the time of SuperLU's LU on the benchmark's grid windows, and keeps the LU's exactness argument:
+L has non-positive off-diagonals and D > 0, so with a non-negative right-hand side both
+triangular solves add non-negative terms only (no cancellation). Two conditions make that hold
+in float64 too: the scaled right-hand sides ``C b`` must not lose the inputs the sweep relies on
+(down to exp(-450) of the scale), so ``C`` may span at most exp(250) in a window (else the LU is
+used); and the diagonal is formed as ``c_i (1 - m_i p(i|i))``, as the LU forms ``1 - m_i p(i|i)``,
+not as a difference of two scaled terms (which cancels for sticky states).
 """
 
 from __future__ import annotations
@@ -29,7 +33,9 @@ from mlmdp_marl.lmdp import LMDP
 __all__ = ["BALANCE_TOLERANCE", "SymmetricFactor", "detailed_balance_log_weights"]
 
 BALANCE_TOLERANCE = 1e-12  # max |log(pi_i p(j|i)) - log(pi_j p(i|j))| accepted as reversible
-_SAFE_LOG_RANGE = 600.0  # windows whose scaling C spans more than exp(600) use the LU instead
+# Windows whose scaling C spans more than exp(250) use the LU: C b keeps every input the sweep
+# needs (>= exp(-450) of its scale) above exp(-700), where float64 is still exact (LOG_TINY).
+_SAFE_LOG_RANGE = 250.0
 
 
 def detailed_balance_log_weights(lmdp: LMDP) -> np.ndarray | None:
@@ -39,7 +45,9 @@ def detailed_balance_log_weights(lmdp: LMDP) -> np.ndarray | None:
     interior step graph is pinned at log pi = 0 at its lowest-numbered state; the weights follow
     a breadth-first spanning forest (summed by pointer doubling, ``O(n log depth)``), and every
     interior step is then checked against ``BALANCE_TOLERANCE``. ``None`` when some step i -> j
-    has no reverse step j -> i, or when a cycle breaks detailed balance.
+    has no reverse step j -> i, or when a cycle breaks detailed balance (or when rounding in
+    the summed weights exceeds the tolerance: very long biased chains, |log pi| of several
+    thousand, are then treated as not reversible and solved by LU).
     """
     n = lmdp.n_states
     P = sp.csr_array(lmdp.passive_dynamics)
@@ -63,7 +71,7 @@ def detailed_balance_log_weights(lmdp: LMDP) -> np.ndarray | None:
     log_pi = _spanning_sums(ratio, n)
     row_of = np.repeat(np.arange(n), np.diff(ratio.indptr))
     residual = ratio.data - (log_pi[ratio.indices] - log_pi[row_of])
-    if residual.size and float(np.max(np.abs(residual))) > BALANCE_TOLERANCE:
+    if not np.all(np.abs(residual) <= BALANCE_TOLERANCE):  # NaN fails too
         return None
     log_pi[~interior] = 0.0
     return log_pi
@@ -103,7 +111,7 @@ class SymmetricFactor:
     each in-window step), ``p`` (their probabilities), ``log_pi`` and ``log_m`` over the window
     (shape ``(size,)``). ``solve(B)`` returns ``(I - M R_WW)^-1 B`` for ``B`` of shape
     ``(size, k)``. :meth:`build` returns ``None`` when the scaling would span more than
-    ``exp(600)`` (the caller then uses the LU).
+    ``exp(250)`` or qdldl meets a zero pivot (the caller then uses the LU).
     """
 
     def __init__(self, solver: qdldl.Solver, row_scale: np.ndarray):
@@ -127,7 +135,8 @@ class SymmetricFactor:
         row_scale = np.exp(log_scale - shift)
         weight = np.exp(log_pi[slot] - shift) * p  # pi_i p(j|i), the same for j -> i
         stay = slot == target_local
-        diagonal = row_scale - np.bincount(slot[stay], weights=weight[stay], minlength=size)
+        stay_mass = np.bincount(slot[stay], weights=p[stay], minlength=size)
+        diagonal = row_scale * (1.0 - np.exp(log_m) * stay_mass)  # c_i (1 - m_i p(i|i))
         upper = slot < target_local  # the matrix is symmetric: keep i < j
         row = slot[upper]
         matrix = sp.csc_array(
@@ -140,7 +149,11 @@ class SymmetricFactor:
             ),
             shape=(size, size),
         )
-        return cls(qdldl.Solver(matrix, upper=True), row_scale)
+        try:
+            solver = qdldl.Solver(matrix, upper=True)
+        except RuntimeError:  # a zero pivot: singular in float64; let the LU decide
+            return None
+        return cls(solver, row_scale)
 
     def solve(self, right_hand_sides: np.ndarray) -> np.ndarray:
         scaled = right_hand_sides * self._row_scale[:, None]

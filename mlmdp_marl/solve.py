@@ -416,7 +416,8 @@ def _log_sweep(
     Reversible dynamics (:func:`~mlmdp_marl.detailed_balance.detailed_balance_log_weights`,
     checked once per call; only when no interior reward is positive): each window's system is
     row-scaled to a symmetric positive definite M-matrix and factorised as LDL^T; a window whose
-    scaling would leave float range, or whose solution is not non-negative, falls back to the LU.
+    scaling would span more than exp(250), or whose solution is not non-negative, falls back to
+    the LU.
 
     ``first_round``: the log-desirability of an unscaled LU solve over all states (no truncation);
     it replaces the first round when its acceptance level lies above exp(-700).

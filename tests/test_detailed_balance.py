@@ -206,3 +206,46 @@ def test_sweep_uses_lu_for_non_reversible_dynamics(monkeypatch):
     monkeypatch.setattr(solve_module.SymmetricFactor, "build", staticmethod(fail))
     log_z = _sweep(lmdp)
     assert np.all(np.isfinite(log_z[lmdp.interior_states]))
+
+
+def _lu_sweep(lmdp: LMDP, monkeypatch) -> np.ndarray:
+    with monkeypatch.context() as patch:
+        patch.setattr(solve_module, "detailed_balance_log_weights", lambda lmdp: None)
+        return _sweep(lmdp)
+
+
+def test_windows_with_very_uneven_rewards_stay_exact(monkeypatch):
+    # review case: a wall of -595 cells near a second exit at log z -560 made C = pi / m span
+    # exp(595); scaled right-hand sides underflowed and log z was off by 53 nats
+    height = width = 40
+    reward = np.full(height * width, -8.0)
+    reward[[(height - 3) * width + c for c in range(width - 12, width - 2)]] = -595.0
+    lmdp = grid_lmdp(
+        height,
+        width,
+        np.array([0, height * width - 1]),
+        reward=reward,
+        boundary_reward=np.array([0.0, -560.0]),
+    )
+    np.testing.assert_allclose(_sweep(lmdp), _lu_sweep(lmdp, monkeypatch), rtol=1e-12, atol=0)
+
+
+def test_sticky_states_keep_their_diagonal_exact(monkeypatch):
+    # review case: p(i|i) = 1 - 1e-8; the diagonal formed as pi/m - pi p(i|i) lost 7 digits
+    n, stay, bias = 600, 1 - 1e-8, 0.7
+    inner = np.arange(1, n - 1)
+    P = sp.csr_array(
+        (
+            np.r_[
+                np.full(n - 2, (1 - stay) * bias), np.full(n - 2, (1 - stay) * (1 - bias))
+            ].tolist()
+            + [stay] * (n - 2)
+            + [1.0, 1.0],
+            (np.r_[inner, inner, inner, 0, n - 1], np.r_[inner + 1, inner - 1, inner, 0, n - 1]),
+        ),
+        shape=(n, n),
+    )
+    reward = np.r_[-1300.0, np.zeros(n - 2), -300.0]
+    lmdp = LMDP(P, reward, np.array([0, n - 1]), 1.0)
+    assert detailed_balance_log_weights(lmdp) is not None
+    np.testing.assert_allclose(_sweep(lmdp), _lu_sweep(lmdp, monkeypatch), rtol=1e-11, atol=0)
