@@ -102,11 +102,15 @@ class SharedRecomposition:
             the number of foragers recomposed here (0 if fewer than 2 were due: a lone due
             forager recomposes itself in ``act``, exactly as without this class).
         """
-        if not isinstance(states, Mapping):
+        if type(states) is not dict and not isinstance(states, Mapping):
             raise ValueError(
                 f"states must be a dict of agent_id -> observation; got {type(states).__name__}"
             )
-        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+        if (
+            type(step) is not int
+            and (isinstance(step, bool) or not isinstance(step, (int, np.integer)))
+            or step < 0
+        ):
             raise ValueError(f"step must be an int >= 0; got {step!r}")
         if not hasattr(view, "layers") or not hasattr(view, "version"):
             raise ValueError(

@@ -89,7 +89,7 @@ def recompose_batch(
     dense = foragers[0]._dense
     cfg = view.config
     condition = foragers[0].condition
-    counts = np.stack([f._counts(view) for f in foragers]).take(base.states, axis=1)  # (K, n)
+    counts = np.array([f._counts(view) for f in foragers]).take(base.states, axis=1)  # (K, n)
     sharpness = 0.0 if condition == "hier" else cfg.novelty_sharpness
     log_w = -sharpness * (counts - counts.min(axis=1, keepdims=True))
     if cfg.hierarchy == "weights" and condition in ("hier", "online"):
@@ -288,7 +288,12 @@ class ViewTables:
                 column = membership[:, subtask]
                 pool = self._pools[subtask] = column >= 0.5 * column.max()
             pools.append(pool)
-        pool = np.stack(pools)
+        pool = np.array(pools)  # (K, n) bool, a copy
+        best = np.where(pool, log_w, -np.inf).max(axis=1)
+        if np.isfinite(best).all():  # the pooled max is finite: no NaN or +inf pooled, and
+            return best  # leaving out the -inf entries (not finite) does not change the max
+        # a row's pooled max is -inf (nothing finite pooled: its own weight), +inf or NaN: the
+        # finite entries of the pool, as _near_max takes them
         pool &= np.isfinite(log_w)
         best = np.where(pool, log_w, -np.inf).max(axis=1)
         return np.where(pool.any(axis=1), best, own)

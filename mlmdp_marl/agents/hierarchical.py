@@ -394,7 +394,7 @@ class HierarchicalForager:
             self._static_rows[state] = static
         n, probs_list, actions, targets, probs = static
         local = np.asarray(view.local_index[targets])
-        modelled = bool(np.all(local >= 0))
+        modelled = bool((local >= 0).all())
         own = int(view.local_index[state])
         row = (n, probs_list, actions, local if modelled else None, modelled, targets, probs, own)
         self._rows[state] = row

@@ -210,15 +210,20 @@ def play_foragers(
         (lib_index[id(lib)], group)
         for lib, group in shared_groups(foragers, libraries, join_at=join_at)
     ]
+    views: dict[str, Any] = {}
+    last_views: list = [None]  # the views of ``views`` (LibraryView compares by identity)
     for step in range(1, steps + 1):
         if not env.agents:
             break
         lib_views = [lib.view() for lib in unique_libraries]
         for index, group in groups:
             group.prepare(lib_views[index], observations, step)
-        views = {
-            a: (lib_views[i] if i >= 0 else None) for a, i in zip(agents, agent_lib, strict=True)
-        }
+        if lib_views != last_views:  # a library's version changed (or the first step)
+            views = {
+                a: (lib_views[i] if i >= 0 else None)
+                for a, i in zip(agents, agent_lib, strict=True)
+            }
+            last_views = lib_views
         actions = {}
         if step > late:
             for a, forager, _, _, _ in table:
