@@ -327,14 +327,20 @@ def _instruction_log_factors(
             occupancy.append(occupancy[layer - 1] @ view.occupancy[layer - 1])
     local = view.local_index[np.array([f._here for f in foragers])].tolist()
     positions = np.array([tables.positions(state) for state in local]).T  # (n_layers, K)
+    every = np.arange(k)
     u: list[np.ndarray | None] = [None] * len(layers)
     for layer in range(len(layers) - 1, 0, -1):
         model = layers[layer]
         occ = occupancy[layer]
-        log_w = -cfg.higher_novelty_sharpness * (occ - occ.min(axis=1, keepdims=True))
+        log_w = occ - occ.min(axis=1, keepdims=True)  # novelty_log_weights, in place
+        np.multiply(-cfg.higher_novelty_sharpness, log_w, out=log_w)
         if layer + 1 < len(layers) and u[layer + 1] is not None and view.n_subtasks(layer) >= 2:
-            log_w = log_w + _composed_log_factors(
-                view.membership[layer], u[layer + 1], cfg.instruction_sharpness, exact
+            np.add(
+                log_w,
+                _composed_log_factors(
+                    view.membership[layer], u[layer + 1], cfg.instruction_sharpness, exact
+                ),
+                out=log_w,
             )
         here = positions[layer]
         active = here >= 0
@@ -348,9 +354,11 @@ def _instruction_log_factors(
             def z_here(rows, weights, scales, model=model, here=here, first=first):
                 z = _layer_rows(model, weights, scales, exact)
                 first.append(z)
+                if rows.size == k:  # rows ascending in range(k): all of them
+                    return z[every, here]
                 return z[np.arange(rows.size), here[rows]]
 
-            near_max = log_w[np.arange(k), here]
+            near_max = log_w[every, here]
             log_w, weights, scales, same = _in_range_rows(log_w, z_here, here, near_max, active)
             u[layer] = first[0] if same else _layer_rows(model, weights, scales, exact)
         if layer == 1:

@@ -1,0 +1,181 @@
+"""The per-step fast paths give what the general code gives (bit for bit).
+
+* ``SharedTaskLibrary.record`` checks a plain ``Experience`` with int states and a float reward
+  by type; anything else (numpy ints, int rewards, subclasses) takes the general checks and is
+  stored the same way.
+* ``SharedTaskLibrary.commit`` applies a transition between seen states inline; the result is
+  ``_apply``'s.
+* ``HierarchicalForager.act`` draws inline when ``passive_weight == 0``: the same draw as
+  ``_draw`` on the same explore row, with the same one ``rng.random()``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from library_fixtures import (
+    SMALL_CONFIG,
+    assert_snapshots_equal,
+    env_tables,
+    feed,
+    random_walk_stream,
+    rooms_env,
+    snapshot,
+)
+
+from mlmdp_marl.agents.hierarchical import HierarchicalForager, _draw
+from mlmdp_marl.experience import Experience
+from mlmdp_marl.experiments.episodes import make_env, make_foragers
+from mlmdp_marl.online import OnlineConfig
+from shared_library import SharedTaskLibrary
+
+AGENTS = ["forager_0", "forager_1", "forager_2"]
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return env_tables(rooms_env(n_agents=3))
+
+
+@pytest.fixture(scope="module")
+def stream(tables):
+    passive, _, agents = tables
+    return random_walk_stream(passive, agents, 0, 120, seed=5)
+
+
+def new_library(tables, config=SMALL_CONFIG):
+    passive, moves, _ = tables
+    return SharedTaskLibrary(passive, moves, config, agents=list(AGENTS))
+
+
+@dataclass(frozen=True)
+class _Subclassed(Experience):
+    pass
+
+
+VARIANTS = {
+    "numpy ints": lambda e: Experience(np.int64(e.state), np.int32(e.state_next), e.reward),
+    "int reward": lambda e: Experience(e.state, e.state_next, int(e.reward)),
+    "numpy reward": lambda e: Experience(e.state, e.state_next, np.float64(e.reward)),
+    "subclass": lambda e: _Subclassed(e.state, e.state_next, e.reward),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_records_off_the_fast_path_are_stored_alike(tables, stream, variant) -> None:
+    plain, other = new_library(tables), new_library(tables)
+    feed(plain, stream)
+    convert = VARIANTS[variant]
+    feed(other, [[(agent, convert(e)) for agent, e in step] for step in stream])
+    assert_snapshots_equal(snapshot(plain), snapshot(other), variant)
+
+
+def test_fast_record_queues_the_object_itself(tables) -> None:
+    library = new_library(tables)
+    experience = Experience(0, 1, 0.0)
+    library.record("forager_1", experience)
+    library.record("forager_1", experience)
+    assert library._pending == {"forager_1": [experience, experience]}
+    assert library._pending["forager_1"][0] is experience
+
+
+@pytest.mark.parametrize(
+    ("experience", "word"),
+    [
+        (Experience(0, 39, 0.0), "state_next"),
+        (Experience(39, 0, 0.0), r"experience\.state "),
+        (Experience(0, -1, 0.0), "state_next"),
+        (Experience(0, 1, float("-inf")), "reward"),
+    ],
+)
+def test_fast_record_rejects_what_the_checks_reject(tables, experience, word) -> None:
+    library = new_library(tables)
+    with pytest.raises(ValueError, match=word):
+        library.record("forager_0", experience)
+    assert library._pending == {}
+
+
+@pytest.mark.parametrize("buffer_size", [None, 40])
+def test_commit_of_seen_transitions_is_apply(tables, stream, buffer_size) -> None:
+    """Steps whose states are all seen: commit = _apply one by one (sorted foragers) + an empty
+    commit, on a twin fed the same records."""
+    config = dataclasses.replace(SMALL_CONFIG, buffer_size=buffer_size)
+    library, twin = new_library(tables, config), new_library(tables, config)
+    feed(library, stream[:60])
+    feed(twin, stream[:60])
+    checked = 0
+    for step in stream[60:]:
+        library.view()
+        twin.view()
+        if not all(library._is_seen[e.state] and library._is_seen[e.state_next] for _, e in step):
+            feed(library, [step])
+            feed(twin, [step])
+            continue
+        for agent, experience in step:
+            library.record(agent, experience)
+        library.commit()
+        for agent, experience in sorted(step, key=lambda item: item[0]):
+            assert twin._apply(agent, experience) is False
+        twin.commit()
+        assert_snapshots_equal(snapshot(twin), snapshot(library), f"step {checked}")
+        assert twin._users == library._users and twin.version == library.version
+        assert list(twin._buffer or ()) == list(library._buffer or ())
+        checked += 1
+    assert checked > 20
+
+
+def test_inline_draw_is_draw() -> None:
+    """act's draw (passive_weight 0) = _draw on the explore row, with the same rng state."""
+    env = make_env(n_agents=2, max_cycles=2000, n_rooms=4)
+    foragers, libraries = make_foragers("online", env, 3, config=OnlineConfig())
+    observations, _ = env.reset(seed=3)
+    agents = sorted(foragers)
+    library = libraries[agents[0]]
+    checked = 0
+    for _ in range(600):
+        view = library.view()
+        actions = {}
+        for agent in agents:
+            forager: HierarchicalForager = foragers[agent]
+            state = int(observations[agent])
+            before = copy.deepcopy(forager.rng.bit_generator.state)
+            action = forager.act(observations[agent], view)
+            row = forager._rows.get(state)
+            if row is not None and row[4] and forager._desirability.size and row[0] <= 7:
+                n, probs, moves, index = row[:4]
+                z = forager._desirability[index].tolist()
+                weights = [p * v for p, v in zip(probs, z, strict=True)]
+                total = weights[0]
+                for w in weights[1:]:
+                    total += w
+                if total > 0 and np.isfinite(total):
+                    rng = np.random.default_rng()
+                    rng.bit_generator.state = before
+                    assert moves[_draw([w / total for w in weights], rng)] == action
+                    assert rng.bit_generator.state == forager.rng.bit_generator.state
+                    checked += 1
+            actions[agent] = action
+        following, rewards, _, _, _ = env.step(actions)
+        for agent in agents:
+            experience = foragers[agent].observe(
+                observations[agent], actions[agent], rewards[agent], following[agent], view
+            )
+            library.record(agent, experience)
+        library.commit()
+        observations = following
+    assert checked > 500
+
+
+@pytest.mark.parametrize(
+    "weights",
+    [[0.2, 0.3, 0.5], [0.0, 0.0, 1.0], [1.0], [0.25, 0.0, 0.25, 0.5, 0.0], [0.5, -0.1, 0.6]],
+)
+def test_draw_rows(weights) -> None:
+    """_draw itself (the reference of the inline draw): the index is within the row."""
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        assert 0 <= _draw(weights, rng) < len(weights)
