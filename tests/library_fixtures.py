@@ -20,6 +20,7 @@ from mlmdp_marl.online import OnlineConfig
 
 __all__ = [
     "MAGIC",
+    "MIXTURE",
     "SMALL_CONFIG",
     "assert_snapshots_equal",
     "env_tables",
@@ -37,6 +38,16 @@ MAGIC = b"MLMDPLIB"
 
 # A config that grows a three-layer hierarchy within a few dozen steps on a 39-state env.
 SMALL_CONFIG = OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, nmf_interval_max=80)
+# The same in the paper's mixture form (Eq. 2) with accumulated higher-layer rewards.
+MIXTURE = OnlineConfig(
+    genesis_factors=(3, 2),
+    nmf_interval=20,
+    nmf_interval_max=80,
+    hierarchy="mixture",
+    higher_reward="accumulated",
+    novelty_sharpness=1.0,
+    state_reward=-0.1,
+)
 
 
 def rooms_env(n_agents: int = 3, n_rooms: int = 4, room_size: int = 3, max_cycles: int = 100_000):

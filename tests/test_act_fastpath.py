@@ -12,7 +12,7 @@ import pickle
 
 import numpy as np
 import pytest
-from library_fixtures import SMALL_CONFIG, rooms_env, run_loop
+from library_fixtures import MIXTURE, SMALL_CONFIG, rooms_env, run_loop
 
 from mlmdp_marl.agents import hierarchical
 from mlmdp_marl.agents.hierarchical import _draw
@@ -20,15 +20,6 @@ from mlmdp_marl.experiments.episodes import make_foragers
 from mlmdp_marl.online import OnlineConfig
 from mlmdp_marl.policies import sample_index
 
-MIXTURE = OnlineConfig(
-    genesis_factors=(3, 2),
-    nmf_interval=20,
-    nmf_interval_max=80,
-    hierarchy="mixture",
-    higher_reward="accumulated",
-    novelty_sharpness=1.0,
-    state_reward=-0.1,
-)
 CONFIGS = {
     "weights": SMALL_CONFIG,
     "mixture": MIXTURE,

@@ -14,7 +14,7 @@ import functools
 
 import numpy as np
 import pytest
-from library_fixtures import SMALL_CONFIG, rooms_env
+from library_fixtures import MIXTURE, SMALL_CONFIG, rooms_env
 
 from mlmdp_marl.agents import batched_rows
 from mlmdp_marl.agents.batched import SharedRecomposition, shared_groups
@@ -23,15 +23,6 @@ from mlmdp_marl.experiments import episodes
 from mlmdp_marl.experiments.episodes import make_foragers, play_foragers
 from mlmdp_marl.online import OnlineConfig
 
-MIXTURE = OnlineConfig(
-    genesis_factors=(3, 2),
-    nmf_interval=20,
-    nmf_interval_max=80,
-    hierarchy="mixture",
-    higher_reward="accumulated",
-    novelty_sharpness=1.0,
-    state_reward=-0.1,
-)
 CONFIGS = {
     "weights": SMALL_CONFIG,
     "mixture": MIXTURE,

@@ -18,6 +18,7 @@ from mlmdp_marl.agents.hierarchical import (
     LOG_TOP,
     LOW_DESIRABILITY,
     HierarchicalForager,
+    layer_positions,
 )
 
 __all__ = ["ViewTables", "recompose_batch"]
@@ -258,16 +259,7 @@ class ViewTables:
     def positions(self, local: int) -> list[int]:
         row = self._positions.get(local)
         if row is None:
-            view = self.view
-            row = [local if local >= 0 else -1]
-            p = None
-            for layer in range(1, len(view.layers)):
-                occupancy = view.occupancy[layer - 1]
-                if p is None:
-                    p = occupancy[local] if local >= 0 else occupancy.sum(axis=0)
-                else:
-                    p = p @ occupancy
-                row.append(int(np.argmax(p)) if p.size and p.max() > 0 else -1)
+            row = [-1 if at is None else at for at in layer_positions(self.view, local)]
             self._positions[local] = row
         return row
 

@@ -135,6 +135,25 @@ def _in_range(
     return shifted, scale, solve(np.exp(shifted), scale)
 
 
+def layer_positions(view: object, local: int) -> list[int | None]:
+    """The most likely state at every layer of a forager at layer-0 ``local`` (-1: unmodelled).
+
+    Layer l >= 1: argmax of the soft occupancy ``p_l = p_{l-1} occupancy_{l-1}`` (``p_1`` is the
+    occupancy row of ``local``, or the column sums when it is unmodelled); ``None`` where ``p_l``
+    is empty or all zero. Shape: one entry per layer of ``view``.
+    """
+    positions: list[int | None] = [local if local >= 0 else None]
+    p = None
+    for layer in range(1, len(view.layers)):
+        occupancy = view.occupancy[layer - 1]
+        if p is None:
+            p = occupancy[local] if local >= 0 else occupancy.sum(axis=0)
+        else:
+            p = p @ occupancy
+        positions.append(int(np.argmax(p)) if p.size and p.max() > 0 else None)
+    return positions
+
+
 class HierarchicalForager:
     """An LMDP forager using the online hierarchy of a shared library.
 
@@ -491,17 +510,7 @@ class HierarchicalForager:
 
     def _higher_positions(self, view: object) -> list[int | None]:
         """This forager's most likely state at every layer (soft occupancy, top = argmax)."""
-        local = int(view.local_index[self._here])
-        positions: list[int | None] = [local if local >= 0 else None]
-        p = None
-        for layer in range(1, len(view.layers)):
-            occupancy = view.occupancy[layer - 1]
-            if p is None:
-                p = occupancy[local] if local >= 0 else occupancy.sum(axis=0)
-            else:
-                p = p @ occupancy
-            positions.append(int(np.argmax(p)) if p.size and p.max() > 0 else None)
-        return positions
+        return layer_positions(view, int(view.local_index[self._here]))
 
     def _higher_desirabilities(self, view: object, counts: np.ndarray) -> list[np.ndarray | None]:
         """u^l for every layer l >= 1, top-down (weights form at every layer, spec I.4).
