@@ -368,22 +368,14 @@ class SharedTaskLibrary:
         """Apply queued records in sorted forager order, grow and refresh; return the version."""
         pending, self._pending = self._pending, {}
         changed = False
-        is_seen, counts, buffer = self._is_seen, self._shared_counts, self._buffer
+        is_seen = self._is_seen
         for agent in sorted(pending):
             for experience in pending[agent]:
                 state_next = int(experience.state_next)
-                if not (is_seen[int(experience.state)] and is_seen[state_next]):
+                if is_seen[int(experience.state)] and is_seen[state_next]:
+                    self._count_visit(agent, state_next)  # nothing new: no genesis
+                else:
                     changed |= self._apply(agent, experience)  # a state seen for the first time
-                    continue
-                # _apply of a transition between seen states (nothing new: no genesis)
-                counts[state_next] += 1.0
-                if buffer is not None:
-                    buffer.append(state_next)
-                main = self._main_subtask
-                if main is not None:
-                    subtask = main[state_next]
-                    if subtask >= 0:
-                        self._users[subtask].add(agent)
         self._step += 1
         cfg = self.config
         waiting = len(self._seen) - self._n_modelled
@@ -416,7 +408,11 @@ class SharedTaskLibrary:
                 self._seen.append(state)
                 self._count_new(0, agent, state)
                 changed = True
-        target = int(experience.state_next)
+        self._count_visit(agent, int(experience.state_next))
+        return changed
+
+    def _count_visit(self, agent: str, target: int) -> None:
+        """One visit of ``target`` by ``agent``: shared counts, the buffer, subtask users."""
         self._shared_counts[target] += 1.0
         if self._buffer is not None:
             self._buffer.append(target)
@@ -425,7 +421,6 @@ class SharedTaskLibrary:
             subtask = main[target]
             if subtask >= 0:
                 self._users[subtask].add(agent)
-        return changed
 
     def _count_new(self, layer: int, agent: str, state: int | None = None) -> None:
         """A state was added to ``layer``: subtask genesis every k^l new states (F.2).

@@ -3,10 +3,10 @@
 * ``SharedTaskLibrary.record`` checks a plain ``Experience`` with int states and a float reward
   by type; anything else (numpy ints, int rewards, subclasses) takes the general checks and is
   stored the same way.
-* ``SharedTaskLibrary.commit`` applies a transition between seen states inline; the result is
-  ``_apply``'s.
-* ``HierarchicalForager.act`` draws inline when ``passive_weight == 0``: the same draw as
-  ``_draw`` on the same explore row, with the same one ``rng.random()``.
+* ``SharedTaskLibrary.commit`` counts a transition between seen states without ``_apply``'s
+  new-state checks; the result is ``_apply``'s.
+* ``HierarchicalForager.act`` draws with ``_draw`` on the explore row when ``passive_weight ==
+  0``: the same draw, with the same one ``rng.random()``.
 """
 
 from __future__ import annotations

@@ -51,12 +51,8 @@ _UNBOUND = object()  # no view seen yet
 def _draw(weights: list, rng: np.random.Generator) -> int:
     """:func:`~mlmdp_marl.policies.sample_index` of a short list of floats: the same cumulative
     sums (np.cumsum adds left to right), the same single ``rng.random()`` and the same search."""
-    total = weights[0]
-    cumulative = [total]
-    for w in weights[1:]:
-        total += w
-        cumulative.append(total)
-    target = rng.random() * total
+    cumulative = list(_accumulate(weights))  # left to right
+    target = rng.random() * cumulative[-1]
     if min(weights) < 0:  # not sorted: leave the search to numpy, as sample_index does
         index = int(np.searchsorted(np.array(cumulative), target, side="right"))
     else:
@@ -293,14 +289,8 @@ class HierarchicalForager:
         if self._mixture:
             return actions[self._mixture_fast(view, state, row, explore)]
         alpha = self._alpha
-        if alpha == 0.0:  # 0 p + 1 e = e exactly (e >= +0); _draw inlined
-            cumulative = list(_accumulate(explore))  # left to right, as _draw's loop
-            target = self.rng.random() * cumulative[-1]
-            if min(explore) < 0:
-                index = int(np.searchsorted(np.array(cumulative), target, side="right"))
-            else:
-                index = bisect_right(cumulative, target)
-            return actions[index if index < n - 1 else n - 1]
+        if alpha == 0.0:  # 0 p + 1 e = e exactly (e >= +0)
+            return actions[_draw(explore, self.rng)]
         beta = 1.0 - alpha
         return actions[
             _draw([alpha * p + beta * e for p, e in zip(probs, explore, strict=True)], self.rng)
