@@ -325,3 +325,60 @@ def test_gemm_blocks_is_the_product(shape) -> None:
     got = batched_rows._gemm_blocks(weights, basis.T)
     assert got.shape == (k, m)
     np.testing.assert_allclose(got, weights @ basis.T, rtol=1e-13)
+
+
+def test_view_tables_carried_over_equal_fresh_tables() -> None:
+    """Tables carried from the last view give what the new view's own tables give, and carry
+    only what is unchanged (rows need the same local index and neighbour tables)."""
+    env = rooms_env(n_agents=3, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, 3, config=SMALL_CONFIG)
+    library = libraries["forager_0"]
+    observations, _ = env.reset(seed=3)
+    previous, carried = None, 0
+    rng = np.random.default_rng(0)
+    for _ in range(399):
+        view = library.view()
+        if previous is None or previous.view is not view:
+            tables = batched_rows.ViewTables(view, previous)
+            fresh = batched_rows.ViewTables(view)
+            if previous is not None and tables.rows is previous.rows:
+                carried += 1
+                assert np.array_equal(previous.view.local_index, view.local_index)
+            n = view.layers[0].n_interior if view.layers else 0
+            for local in range(0, n, 3):
+                assert tables.positions(local) == fresh.positions(local)
+            if n:
+                log_w = rng.normal(size=(4, n))
+                here = rng.integers(0, n, 4)
+                np.testing.assert_array_equal(
+                    tables.near_max(log_w, here), fresh.near_max(log_w, here)
+                )
+            previous = tables
+        actions = {a: f.act(observations[a], view) for a, f in foragers.items()}
+        nxt, rewards, _, _, _ = env.step(actions)
+        for a, f in foragers.items():
+            library.record(a, f.observe(observations[a], actions[a], rewards[a], nxt[a], view))
+        library.commit()
+        observations = nxt
+    assert carried > 0  # some views changed only the higher layers
+
+
+def test_dense_rows_are_the_basis_rows_and_bounded(monkeypatch) -> None:
+    env = rooms_env(n_agents=2, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, 4, config=SMALL_CONFIG)
+    play_foragers(env, foragers, libraries, seed=4, steps=300, checkpoints=[])
+    view = libraries["forager_0"].view()
+    dense = view.layers[0].dense_basis()
+    tables = batched_rows.ViewTables(view)
+    states = np.array([3, 0, 3, dense.shape[0] - 1])
+    got = tables.dense_rows(dense, states)
+    assert got.flags.c_contiguous
+    assert np.array_equal(got, dense[states])
+    other = np.asfortranarray(dense * 2.0)  # another basis: its own rows
+    assert np.array_equal(tables.dense_rows(other, states), other[states])
+    monkeypatch.setattr(batched_rows, "DENSE_ROWS", 5)
+    many = np.arange(dense.shape[0]).repeat(3)
+    for start in range(0, many.size, 7):
+        chunk = many[start : start + 7]
+        assert np.array_equal(tables.dense_rows(dense, chunk), dense[chunk])
+        assert len(tables._rows_of) <= 5

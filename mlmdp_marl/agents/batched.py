@@ -124,7 +124,7 @@ class SharedRecomposition:
         due: list[tuple[HierarchicalForager, int]] = []
         next_due = step + interval
         if self._tables is None or self._tables.view is not view:
-            self._tables = ViewTables(view)
+            self._tables = ViewTables(view, self._tables)
         rows = self._tables.rows
         for (forager, joins), agent in zip(self._members, self.agents, strict=True):
             if step <= joins:

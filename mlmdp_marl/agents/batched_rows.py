@@ -33,6 +33,8 @@ SMALL_GEMM = 1_000_000
 """OpenBLAS multiplies matrices with M N K up to 100^3 without packing them (its small-matrix
 kernels): for K = 8 foragers on 519 states, three such GEMMs take ~130 us, one takes ~175."""
 MAX_BLOCKS = 8
+DENSE_ROWS = 256
+"""Rows of the dense basis a group keeps (at most 256 n floats; 1 MB on 519 states)."""
 
 
 def _gemm_blocks(weights: np.ndarray, basis_t: np.ndarray) -> np.ndarray:
@@ -107,7 +109,7 @@ def recompose_batch(
             return z
 
         def z_here(rows: np.ndarray, weights: np.ndarray, scales: np.ndarray) -> np.ndarray:
-            products = np.einsum("ij,ij->i", dense[here[rows]], weights)
+            products = np.einsum("ij,ij->i", tables.dense_rows(dense, here[rows]), weights)
             return products + scales * frontier[here[rows]]
 
     else:
@@ -243,9 +245,16 @@ class ViewTables:
     * ``near_max(log_w, here)``: ``HierarchicalForager._near_max`` of K rows, from the pool of
       states (a boolean row per subtask) whose membership is at least half the subtask's peak.
     * ``rows``: the members' ``_rows`` (act's per-state rows), one dict for all of them.
+
+    ``previous``: the tables of the group's last view. Most new views change only the higher
+    layers' models (about 5 in 6 on the 20-room corridor), so what is a function of the base
+    layer's local index and the subtask matrices alone is carried over when those are equal
+    (compared by value): the rows when the local index and the neighbour tables are, the
+    positions when the layers and occupancies are, the pools when layer 0's membership is.
+    The carried entries are the ones the new view would compute: only the time changes.
     """
 
-    def __init__(self, view: object) -> None:
+    def __init__(self, view: object, previous: ViewTables | None = None) -> None:
         self.view = view
         self.rows: dict[int, tuple] = {}  # HierarchicalForager._rows, shared by the group
         self._positions: dict[int, list[int]] = {}
@@ -255,6 +264,47 @@ class ViewTables:
         self._membership = (
             membership if membership is not None and membership.shape[1] > 0 else None
         )
+        self._dense: np.ndarray | None = None  # the dense basis whose rows are in _rows_of
+        self._rows_of: dict[int, np.ndarray] = {}  # local state -> its row of the dense basis
+        if previous is not None:
+            self._carry(previous)
+
+    def _carry(self, previous: ViewTables) -> None:
+        old, new = previous.view, self.view
+        if (
+            old.neighbours is new.neighbours
+            and old.neighbour_probs is new.neighbour_probs
+            and old.neighbour_actions is new.neighbour_actions
+            and _equal(old.local_index, new.local_index)
+        ):
+            self.rows = previous.rows
+        if (
+            len(old.layers) == len(new.layers)
+            and len(old.occupancy) == len(new.occupancy)
+            and all(_equal(a, b) for a, b in zip(old.occupancy, new.occupancy, strict=True))
+        ):
+            self._positions = previous._positions
+        if (self._membership is None) == (previous._membership is None) and (
+            self._membership is None or _equal(self._membership, previous._membership)
+        ):
+            self._subtask, self._pools = previous._subtask, previous._pools
+        self._dense, self._rows_of = previous._dense, previous._rows_of
+
+    def dense_rows(self, dense: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """``dense[states]``, shape (len(states), n), from rows kept per dense basis (a row of
+        the Fortran-ordered basis is a strided gather; the foragers stay near their rows)."""
+        if dense is not self._dense:
+            self._dense, self._rows_of = dense, {}
+        rows_of = self._rows_of
+        rows = []
+        for state in states.tolist():
+            row = rows_of.get(state)
+            if row is None:
+                if len(rows_of) >= DENSE_ROWS:
+                    rows_of.clear()  # bounded: never a second copy of the basis
+                row = rows_of[state] = dense[state].copy()
+            rows.append(row)
+        return np.array(rows)
 
     def positions(self, local: int) -> list[int]:
         row = self._positions.get(local)
@@ -289,6 +339,11 @@ class ViewTables:
         pool &= np.isfinite(log_w)
         best = np.where(pool, log_w, -np.inf).max(axis=1)
         return np.where(pool.any(axis=1), best, own)
+
+
+def _equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """Same shape and the same values (one object is equal to itself without a look)."""
+    return a is b or (a.shape == b.shape and bool((a == b).all()))
 
 
 def _instruction_log_factors(
