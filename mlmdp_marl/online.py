@@ -48,6 +48,9 @@ __all__ = [
     "subtask_basis",
 ]
 
+BIRTH_SCOPES = ("library", "creator", "creator_block", "forager", "visits")
+"""The values of ``OnlineConfig.birth_scope``."""
+
 _FLOOR = 1e-300
 _BLOCK_ENTRIES = 1 << 21  # float64 entries of one temporary block (16 MiB) in the sparse NMF
 _ROW_BLOCK = 64  # most rows of one block of the sampled product D W
@@ -113,9 +116,13 @@ class OnlineConfig:
             last k^0 states that its creator, the forager whose discovery completed the k^0,
             found: they lie together even when foragers explore far apart), "creator_block"
             (born as with "library", seeded on those of the library's last k^0 discoveries that
-            the creator made) or "forager" (born
+            the creator made), "forager" (born
             every k^0 states that one forager found, seeded on them; a forager's last partial
-            block makes no subtask). With one forager all three are the same, bit for bit.
+            block makes no subtask) or "visits" (born every k^0 states that one forager visited
+            for the first time, whether or not the library knew them, seeded on them: with
+            map-only members, ``SharedTaskLibrary.join(agent, map_only=True)``, a forager
+            grows its own hierarchy on a map learned from everyone). With one forager (and no
+            map-only member) all five are the same, bit for bit.
         higher_interval: a forager's steps between recomputations of its composed task (T_hl).
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
         count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
@@ -201,10 +208,10 @@ class OnlineConfig:
             raise ValueError(
                 f"higher_reward must be 'constant' or 'accumulated'; got {self.higher_reward!r}"
             )
-        if self.birth_scope not in ("library", "creator", "creator_block", "forager"):
+        if self.birth_scope not in BIRTH_SCOPES:
             raise ValueError(
-                "birth_scope must be 'library', 'creator', 'creator_block' or 'forager'; got "
-                f"{self.birth_scope!r}"
+                "birth_scope must be 'library', 'creator', 'creator_block', 'forager' or "
+                f"'visits'; got {self.birth_scope!r}"
             )
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")

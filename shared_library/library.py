@@ -202,6 +202,7 @@ class SharedTaskLibrary:
         self._neighbour_probs = tuple(probs)
         self._neighbour_actions = tuple(actions)
         self._agents: list[str] = []
+        self._map_only: set[str] = set()  # members whose records teach the map only
         for agent in agents:
             self.join(agent)
         self._reset_state()
@@ -230,6 +231,7 @@ class SharedTaskLibrary:
         self._forager_new: dict[str, list[int]] = {}
         self._birth_states: list[list[int]] = []
         self._block_found: list[tuple[int, str]] = []  # "creator_block": (state, forager)
+        self._visited: dict[str, bytearray] = {}  # "visits": the states each forager has visited
         self._users: list[set[str]] = []  # per layer-0 subtask
         self._room_order: list[int] = []  # given rooms (subtask_rooms): labels in birth order
         self._room_born: set[int] = set()  # the same labels, for the per-state lookup
@@ -254,17 +256,41 @@ class SharedTaskLibrary:
         self._buffer_at_build: np.ndarray | None = None
         self._subtask_basis = None
 
-    def join(self, agent: str) -> None:
-        """Let a new forager record into this library (at any time)."""
+    def join(self, agent: str, *, map_only: bool = False) -> None:
+        """Let a new forager record into this library (at any time).
+
+        ``map_only``: its records teach the library the map (the states they reach are
+        modelled) and nothing else: no subtask genesis, no visit counts, no subtask users, not
+        in the higher-layer buffer. With ``birth_scope="visits"`` the library's own foragers
+        then grow their own hierarchy on a map that the map-only members help to learn.
+
+        Raises:
+            TypeError: ``agent`` not a non-empty string.
+            ValueError: ``map_only`` not a bool, or ``agent`` already a member in the other
+                role (the library is unchanged).
+        """
         if not isinstance(agent, str) or not agent:
             raise TypeError(f"agent must be a non-empty string; got {agent!r}")
-        if agent not in self._agents:
-            self._agents.append(agent)
-            self._agents.sort()
+        if not isinstance(map_only, bool):
+            raise ValueError(f"map_only must be a bool; got {map_only!r}")
+        if agent in self._agents:
+            if (agent in self._map_only) != map_only:
+                role = "map-only" if agent in self._map_only else "full"
+                raise ValueError(f"{agent!r} is already a {role} member of this library")
+            return
+        self._agents.append(agent)
+        self._agents.sort()
+        if map_only:
+            self._map_only.add(agent)
 
     @property
     def agents(self) -> tuple[str, ...]:
         return tuple(self._agents)
+
+    @property
+    def map_members(self) -> tuple[str, ...]:
+        """The members whose records teach the map only (:meth:`join` with ``map_only``)."""
+        return tuple(sorted(self._map_only))
 
     # ----------------------------------------------------------------- reads
     def view(self) -> LibraryView:
@@ -369,8 +395,15 @@ class SharedTaskLibrary:
         pending, self._pending = self._pending, {}
         changed = False
         is_seen = self._is_seen
+        visits = self.config.birth_scope == "visits"
         for agent in sorted(pending):
+            if agent in self._map_only:
+                for experience in pending[agent]:
+                    changed |= self._learn_map(experience)
+                continue
             for experience in pending[agent]:
+                if visits:
+                    self._first_visits(agent, experience)
                 state_next = int(experience.state_next)
                 if is_seen[int(experience.state)] and is_seen[state_next]:
                     self._count_visit(agent, state_next)  # nothing new: no genesis
@@ -379,12 +412,14 @@ class SharedTaskLibrary:
         self._step += 1
         cfg = self.config
         waiting = len(self._seen) - self._n_modelled
-        if (
-            waiting > 0
-            and waiting >= cfg.refresh_growth * self._n_modelled
-            and (self._step - self._last_rebuild >= cfg.refresh_interval)
-        ):
+        due = self._step - self._last_rebuild >= cfg.refresh_interval
+        if waiting > 0 and waiting >= cfg.refresh_growth * self._n_modelled and due:
             self._rebuild()
+            changed = True
+        elif visits and due and self._layers and self._unbuilt_subtasks():
+            # "visits": subtasks born on states the map already had; grow the factors
+            self._last_rebuild = self._step
+            self._build_higher(list(self._layers[:1]))
             changed = True
         elif self._layers and self._step - self._last_nmf >= self._nmf_wait:
             changed |= self._refine()
@@ -401,15 +436,46 @@ class SharedTaskLibrary:
 
     def _apply(self, agent: str, experience: Experience) -> bool:
         changed = False
+        genesis = self.config.birth_scope != "visits"  # "visits": from _first_visits instead
         for state in (experience.state, experience.state_next):
             state = int(state)
             if not self._is_seen[state]:
                 self._is_seen[state] = 1
                 self._seen.append(state)
-                self._count_new(0, agent, state)
+                if genesis:
+                    self._count_new(0, agent, state)
                 changed = True
         self._count_visit(agent, int(experience.state_next))
         return changed
+
+    def _unbuilt_subtasks(self) -> bool:
+        """True if layer-0 subtasks were born since the factors were last grown."""
+        factors = self._factors[0] if self._factors else None
+        built = factors.n_subtasks if factors is not None else 0
+        return bool(self._subtask_counts) and self._subtask_counts[0] > built
+
+    def _learn_map(self, experience: Experience) -> bool:
+        """A map-only member's record: the states it reaches join the map, nothing else."""
+        changed = False
+        for state in (experience.state, experience.state_next):
+            state = int(state)
+            if not self._is_seen[state]:
+                self._is_seen[state] = 1
+                self._seen.append(state)
+                changed = True
+        return changed
+
+    def _first_visits(self, agent: str, experience: Experience) -> None:
+        """birth_scope "visits": every state ``agent`` visits for the first time counts
+        towards its next subtask (F.2 per forager), known to the library or not."""
+        visited = self._visited.get(agent)
+        if visited is None:
+            visited = self._visited[agent] = bytearray(self.n_states)
+        for state in (experience.state, experience.state_next):
+            state = int(state)
+            if not visited[state]:
+                visited[state] = 1
+                self._count_new(0, agent, state)
 
     def _count_visit(self, agent: str, target: int) -> None:
         """One visit of ``target`` by ``agent``: shared counts, the buffer, subtask users."""
@@ -437,7 +503,7 @@ class SharedTaskLibrary:
             self._room_born.add(label)
             self._room_order.append(label)
             born = True
-        elif layer == 0 and self.config.birth_scope == "forager":
+        elif layer == 0 and self.config.birth_scope in ("forager", "visits"):
             found = self._forager_new.setdefault(agent, [])
             found.append(int(state))
             born = len(found) >= self.config.genesis_factors[0]
@@ -648,6 +714,11 @@ class SharedTaskLibrary:
             "forager_new": {agent: list(found) for agent, found in self._forager_new.items()},
             "birth_states": [list(block) for block in self._birth_states],
             "block_found": [[state, agent] for state, agent in self._block_found],
+            "map_only": sorted(self._map_only),
+            "visited": {
+                agent: np.flatnonzero(np.frombuffer(seen, dtype=np.uint8)).tolist()
+                for agent, seen in self._visited.items()
+            },
             "nmf_memo": [
                 None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
                 for m in self._nmf_memo
@@ -781,6 +852,12 @@ class SharedTaskLibrary:
         }
         self._birth_states = [[int(x) for x in block] for block in header.get("birth_states", [])]
         self._block_found = [(int(x), str(a)) for x, a in header.get("block_found", [])]
+        self._map_only = {str(agent) for agent in header.get("map_only", [])}
+        self._visited = {}
+        for agent, states in header.get("visited", {}).items():
+            seen = self._visited[str(agent)] = bytearray(self.n_states)
+            for state in states:
+                seen[int(state)] = 1
         for layer in header["factor_layers"]:
             self._factors[layer] = FactorPair(
                 np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])

@@ -113,7 +113,8 @@ def test_birth_scopes_are_independent_of_the_record_order(scope):
 
 def test_bad_birth_scope_is_rejected():
     with pytest.raises(
-        ValueError, match="birth_scope must be 'library', 'creator', 'creator_block' or 'forager'"
+        ValueError,
+        match="birth_scope must be 'library', 'creator', 'creator_block', 'forager' or 'visits'",
     ):
         OnlineConfig(birth_scope="agent")
 

@@ -50,6 +50,7 @@ CONFIGS = {
     "creator-block-births": OnlineConfig(
         genesis_factors=(3, 2), nmf_interval=20, birth_scope="creator_block"
     ),
+    "visits-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="visits"),
 }
 
 

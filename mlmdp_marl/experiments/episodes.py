@@ -7,6 +7,7 @@ seeds: foragers act and are recorded in sorted order, libraries commit in sorted
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -25,6 +26,9 @@ __all__ = [
     "make_foragers",
     "play_foragers",
 ]
+
+LIBRARY_MODES = ("shared", "independent", "newcomer-fresh", "map")
+"""The ``library`` values of :func:`make_foragers`."""
 
 AGENT_KINDS = (
     "online",  # HierarchicalForager, condition "online"
@@ -89,8 +93,11 @@ def make_foragers(
         env: a parallel env from :func:`make_env`.
         seed: root seed; each forager's generator comes from ``SeedSequence(seed).spawn``.
         config: the OnlineConfig of the LMDP foragers' libraries.
-        library: "shared" (one library for all foragers), "independent" (one each) or
-            "newcomer-fresh" (all but the last forager share one; the last has its own).
+        library: "shared" (one library for all foragers), "independent" (one each),
+            "newcomer-fresh" (all but the last forager share one; the last has its own) or
+            "map" (one each, grown with ``birth_scope="visits"``, in which every other forager
+            is a map-only member: the map is learned from everyone's experience, each
+            forager's subtasks and hierarchy from its own first visits).
         agent_params: extra keyword arguments for the baseline constructors.
 
     Returns:
@@ -100,9 +107,9 @@ def make_foragers(
 
     if kind not in AGENT_KINDS:
         raise ValueError(f"kind must be one of {AGENT_KINDS}; got {kind!r}")
-    if library not in ("shared", "independent", "newcomer-fresh"):
+    if library not in LIBRARY_MODES:
         raise ValueError(
-            f"library must be 'shared', 'independent' or 'newcomer-fresh'; got {library!r}"
+            f"library must be 'shared', 'independent', 'newcomer-fresh' or 'map'; got {library!r}"
         )
     base = env.unwrapped
     agents = sorted(base.possible_agents)
@@ -114,7 +121,10 @@ def make_foragers(
     libraries: dict[str, Any] = {a: None for a in agents}
     if kind in ("online", "explore", "hier", "passive"):
         config = config or OnlineConfig()
-        shared = SharedTaskLibrary.from_env(env, config) if library != "independent" else None
+        if library == "map":
+            config = dataclasses.replace(config, birth_scope="visits")
+        one = library in ("shared", "newcomer-fresh")
+        shared = SharedTaskLibrary.from_env(env, config) if one else None
         for a in agents:
             foragers[a] = HierarchicalForager(a, n_states, condition=kind, rng=rngs[a])
             if shared is not None and not (library == "newcomer-fresh" and a == agents[-1]):
@@ -122,6 +132,10 @@ def make_foragers(
             else:
                 own = SharedTaskLibrary(base.passive_dynamics(), base.layout.move_table, config)
                 own.join(a)
+                if library == "map":
+                    for other in agents:
+                        if other != a:
+                            own.join(other, map_only=True)
                 libraries[a] = own
     elif kind in Q_SETTINGS:
         settings = {**Q_SETTINGS[kind], **params}
@@ -201,6 +215,15 @@ def play_foragers(
     # cached by the library until its version changes, so every forager of a library gets the
     # same object as before).
     table = [(a, foragers[a], libraries.get(a), join_at[a], visited[a]) for a in agents]
+    # the other libraries a forager's experience teaches the map to (map-only membership)
+    feeds = {
+        a: [
+            lib
+            for lib in unique_libraries
+            if lib is not libraries.get(a) and a in getattr(lib, "map_members", ())
+        ]
+        for a in agents
+    }
     late = max(join_at.values(), default=0)  # after this step nobody waits any more
     lib_index = {id(lib): i for i, lib in enumerate(unique_libraries)}
     agent_lib = [(lib_index[id(lib)] if lib is not None else -1) for _, _, lib, _, _ in table]
@@ -246,6 +269,8 @@ def play_foragers(
                     first_goal[a] = step - joins
             if lib is not None:
                 lib.record(a, experience)
+            for other in feeds[a]:
+                other.record(a, experience)
         for index, lib in enumerate(unique_libraries):
             lib.commit()
             if coverage[index] is None and lib.n_seen == n_states:

@@ -2,8 +2,10 @@
 
 Every run plays ``--agents`` foragers of ``--kind`` on the corridor of rooms (or ``--layout
 MAP``) for ``--steps`` steps, once with one shared library and once with independent libraries,
-on the same seeds (paired). A map-knowing sweeper on the same layout and seeds is the upper
-reference; every goal count is also reported as a fraction of it.
+on the same seeds (paired); ``--library map`` gives each forager a library of its own whose map
+(not its subtasks) is learned from every forager's experience. A map-knowing sweeper on the
+same layout and seeds is the upper reference; every goal count is also reported as a fraction
+of it.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_run
 from mlmdp_marl.experiments.episodes import AGENT_KINDS, make_env, make_foragers, play_foragers
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
-from mlmdp_marl.online import OnlineConfig
+from mlmdp_marl.online import BIRTH_SCOPES, OnlineConfig
 
 __all__ = ["add_arguments", "forage_job", "plot_results", "run"]
 
@@ -33,14 +35,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=AGENT_KINDS[:4],
         help="LMDP forager condition (default online)",
     )
-    parser.add_argument("--library", default="both", choices=("both", "shared", "independent"))
+    parser.add_argument(
+        "--library",
+        default="both",
+        choices=("both", "shared", "independent", "map"),
+        help="both (shared and independent, paired), one of them, or map: a library per "
+        "forager whose map is learned from everyone, its subtasks from its own first visits",
+    )
     parser.add_argument("--goal-mode", default="independent", choices=("independent", "shared"))
     parser.add_argument("--count-scope", default="agent", choices=("agent", "shared"))
     parser.add_argument("--hierarchy", default="weights", choices=("weights", "mixture", "none"))
     parser.add_argument(
         "--birth-scope",
         default="library",
-        choices=("library", "creator", "creator_block", "forager"),
+        choices=BIRTH_SCOPES,
         help="whose k^0 discoveries make and seed a subtask (OnlineConfig.birth_scope; library)",
     )
     parser.add_argument("--no-sweeper", action="store_true", help="skip the sweeper reference")

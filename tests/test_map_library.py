@@ -1,0 +1,174 @@
+"""Map-only members and ``birth_scope="visits"``: a forager's own hierarchy on a shared map.
+
+A map-only member's records teach the library states and nothing else (no genesis, counts,
+users or buffer). With "visits" every state a forager visits for the first time counts towards
+its next subtask, known to the library or not, and seeds it; with one forager that is the
+library's rule, bit for bit. ``make_foragers(library="map")`` gives each forager such a library
+with every other forager as a map-only member.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from library_fixtures import (
+    assert_snapshots_equal,
+    env_tables,
+    feed,
+    random_walk_stream,
+    rooms_env,
+    snapshot,
+)
+
+from mlmdp_marl.experience import Experience
+from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
+from mlmdp_marl.online import OnlineConfig
+from shared_library import SharedTaskLibrary
+
+VISITS = OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="visits")
+
+
+def _run(config: OnlineConfig, steps: int, seed: int = 3):
+    env = make_env(n_agents=1, max_cycles=steps, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, seed, config=config, library="shared")
+    result = play_foragers(env, foragers, libraries, seed=seed, steps=steps, checkpoints=[steps])
+    return result, next(iter(libraries.values()))
+
+
+def test_visits_with_one_forager_is_the_library_rule_bit_for_bit():
+    by_library, library_a = _run(OnlineConfig(birth_scope="library"), 1500)
+    by_visits, library_b = _run(OnlineConfig(birth_scope="visits"), 1500)
+    assert library_a.n_subtasks(0) >= 4
+    assert by_library.goals_at == by_visits.goals_at
+    assert_snapshots_equal(snapshot(library_a), snapshot(library_b))
+
+
+def _walk(library, agent, states):
+    for a, b in zip(states[:-1], states[1:], strict=True):
+        library.record(agent, Experience(a, b, 0.0))
+        library.commit()
+
+
+def test_map_only_records_teach_states_and_nothing_else():
+    passive, moves, _ = env_tables(rooms_env(n_agents=2))
+    config = OnlineConfig(genesis_factors=(4, 2), birth_scope="visits", refresh_interval=1)
+    library = SharedTaskLibrary(passive, moves, config, agents=["a"])
+    library.join("m", map_only=True)
+    assert library.agents == ("a", "m") and library.map_members == ("m",)
+    path = list(range(12))
+    _walk(library, "m", path)
+    assert library.n_seen == 12
+    assert library.view().layers  # the map is modelled
+    assert library.n_subtasks(0) == 0  # but no subtask: the map-only member makes none
+    assert not library.view().shared_counts.any()
+    assert library.subtask_users() == ()
+    # "a" now walks the known states: its first visits make its own subtasks
+    _walk(library, "a", path)
+    assert library.n_seen == 12
+    assert library.n_subtasks(0) == 3  # 12 first visits / k^0 = 4
+    assert library.subtask_creators(0) == ("a", "a", "a")
+    assert library._birth_states == [path[0:4], path[4:8], path[8:12]]
+    assert all(users == frozenset({"a"}) for users in library.subtask_users())
+    assert library.view().shared_counts.sum() == 11  # a's 11 visits only
+    states = np.asarray(library.view().layers[0].states)
+    D = library.view().factors[0].subtask_factor
+    assert D.shape[1] == 3  # the factors grew although no state was new to the library
+    for j in range(3):  # each column seeded (x birth_boost) on its block of first visits
+        boosted = set(states[D[:, j] == D[:, j].max()].tolist())
+        assert set(path[4 * j : 4 * j + 4]) <= boosted
+
+
+def test_a_map_only_member_can_not_change_role_and_bad_flags_are_rejected():
+    passive, moves, _ = env_tables(rooms_env(n_agents=2))
+    library = SharedTaskLibrary(passive, moves, VISITS, agents=["a"])
+    library.join("m", map_only=True)
+    library.join("m", map_only=True)  # joining again in the same role is a no-op
+    with pytest.raises(ValueError, match="already a full member"):
+        library.join("a", map_only=True)
+    with pytest.raises(ValueError, match="already a map-only member"):
+        library.join("m")
+    with pytest.raises(ValueError, match="map_only must be a bool"):
+        library.join("x", map_only=1)
+    assert library.agents == ("a", "m") and library.map_members == ("m",)
+    with pytest.raises(ValueError, match="finite"):
+        library.record("m", Experience(0, 1, float("nan")))
+    library.commit()
+    assert library.n_seen == 0
+
+
+def test_save_load_continue_with_map_members_is_bit_identical(tmp_path):
+    env = rooms_env(n_agents=3)
+    passive, moves, agents = env_tables(env)
+    layout = env.unwrapped.layout
+    starts = [layout.state_of(1, 1), layout.state_of(1, 9), layout.state_of(1, 13)]
+    parts = [
+        random_walk_stream(passive, [a], s, 300, seed=60 + i)
+        for i, (a, s) in enumerate(zip(agents, starts, strict=True))
+    ]
+    stream = [sum(step, []) for step in zip(*parts, strict=True)]
+
+    config = OnlineConfig(genesis_factors=(2, 2), nmf_interval=20, birth_scope="visits")
+
+    def fresh():
+        library = SharedTaskLibrary(passive, moves, config, agents=agents[:1])
+        for other in agents[1:]:
+            library.join(other, map_only=True)
+        return library
+
+    straight, resumed = fresh(), fresh()
+    path = tmp_path / "map.bin"
+    for t, step in enumerate(stream):
+        for library in (straight, resumed):
+            feed(library, [step])
+        if t == 14:
+            resumed.save(path)
+            resumed = SharedTaskLibrary.load(path, passive, moves, config)
+            assert resumed.map_members == tuple(agents[1:])
+            born_before = resumed.n_subtasks(0)
+        assert_snapshots_equal(snapshot(straight), snapshot(resumed), f"step {t}")
+    assert 1 <= born_before < straight.n_subtasks(0)  # births before and after the reload
+    assert set(straight.subtask_creators(0)) == {agents[0]}
+
+
+def test_map_libraries_share_the_map_and_keep_their_own_subtasks():
+    env = make_env(n_agents=3, max_cycles=800, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, 5, config=OnlineConfig(), library="map")
+    agents = sorted(foragers)
+    for a in agents:
+        library = libraries[a]
+        assert library.config.birth_scope == "visits"
+        assert library.map_members == tuple(b for b in agents if b != a)
+    assert len({id(lib) for lib in libraries.values()}) == 3
+    result = play_foragers(env, foragers, libraries, seed=5, steps=800, checkpoints=[800])
+    seen = [set(libraries[a].seen_states.tolist()) for a in agents]
+    assert seen[0] == seen[1] == seen[2]  # one map, learned from all three
+    for a in agents:
+        library = libraries[a]
+        assert library.n_subtasks(0) >= 2
+        assert set(library.subtask_creators(0)) == {a}  # every subtask from its own visits
+        assert result.subtasks_borrowed[a] == 0
+        assert result.subtasks_created[a] == library.n_subtasks(0)
+        own = foragers[a].counts
+        np.testing.assert_array_equal(library.view().shared_counts, own)  # its visits only
+    # the same seeds with independent libraries: the map of each is only its own
+    env2 = make_env(n_agents=3, max_cycles=800, n_rooms=6)
+    foragers2, libraries2 = make_foragers("online", env2, 5, library="independent")
+    play_foragers(env2, foragers2, libraries2, seed=5, steps=800, checkpoints=[800])
+    assert all(libraries2[a].n_seen <= libraries[a].n_seen for a in agents)
+
+
+def test_map_mode_is_deterministic_in_any_dict_order():
+    def run(reverse):
+        env = make_env(n_agents=3, max_cycles=400, n_rooms=6)
+        foragers, libraries = make_foragers("online", env, 9, library="map")
+        if reverse:
+            foragers = dict(reversed(list(foragers.items())))
+            libraries = dict(reversed(list(libraries.items())))
+        result = play_foragers(
+            env, copy.copy(foragers), libraries, seed=9, steps=400, checkpoints=[400]
+        )
+        return result.goals_at, {a: f.counts.tobytes() for a, f in sorted(foragers.items())}
+
+    assert run(False) == run(True)
