@@ -341,6 +341,13 @@ class SharedTaskLibrary:
         """The forager whose experience triggered each subtask's genesis, in birth order."""
         return tuple(self._creators[layer])
 
+    def main_subtasks(self) -> np.ndarray:
+        """Per state, the layer-0 subtask of its largest membership (D) entry, shape
+        (n_states,), int64; -1 where no subtask holds it (or the state is not modelled)."""
+        if self._main_subtask is None:
+            return read_only(np.full(self.n_states, -1, dtype=np.int64))
+        return read_only(np.array(self._main_subtask, dtype=np.int64))
+
     def subtask_users(self) -> tuple[frozenset[str], ...]:
         """For each layer-0 subtask, the foragers that have been inside its region."""
         return tuple(frozenset(u) for u in self._users)

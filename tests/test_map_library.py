@@ -172,3 +172,25 @@ def test_map_mode_is_deterministic_in_any_dict_order():
         return result.goals_at, {a: f.counts.tobytes() for a, f in sorted(foragers.items())}
 
     assert run(False) == run(True)
+
+
+def test_borrowed_share_is_the_visit_weighted_share_of_others_subtasks():
+    env = make_env(n_agents=3, max_cycles=800, n_rooms=6)
+    foragers, libraries = make_foragers("online", env, 2, library="shared")
+    result = play_foragers(env, foragers, libraries, seed=2, steps=800, checkpoints=[800])
+    library = libraries["forager_0"]
+    creators = library.subtask_creators(0)
+    main = library.main_subtasks()
+    assert main.shape == (library.n_states,) and main.max() == len(creators) - 1
+    for a, forager in foragers.items():
+        counts = forager.counts
+        others = sum(
+            counts[s] for s in range(library.n_states) if main[s] >= 0 and creators[main[s]] != a
+        )
+        assert result.borrowed_share[a] == pytest.approx(others / counts.sum(), rel=1e-12)
+        assert 0.0 < result.borrowed_share[a] < 1.0
+    for mode in ("independent", "map"):
+        env = make_env(n_agents=3, max_cycles=400, n_rooms=6)
+        foragers, libraries = make_foragers("online", env, 2, library=mode)
+        result = play_foragers(env, foragers, libraries, seed=2, steps=400, checkpoints=[400])
+        assert set(result.borrowed_share.values()) == {0.0}

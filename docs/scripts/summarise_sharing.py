@@ -21,11 +21,13 @@ from mlmdp_marl.experiments.stats import paired_comparison, summarise
 def describe(folder: str, earlier: str | None = None) -> None:
     rows, manifest = read_results(folder)
     config = manifest["config"]
+    own = sorted({r["condition"] for r in rows if r["condition"] != "sweeper"})
     if earlier is not None:
         before, _ = read_results(earlier)
         rows = rows + [{**r, "condition": r["condition"] + "-before"} for r in before]
     conditions = sorted({r["condition"] for r in rows if r["condition"] != "sweeper"})
-    shared = next(c for c in conditions if c.endswith("-shared"))
+    # the treatment: this folder's shared condition (else its first one, e.g. "online-map")
+    shared = next((c for c in own if c.endswith("-shared")), own[0])
     baselines = [c for c in conditions if c != shared]
     newcomer = config.get("newcomer_at")
     print(
@@ -64,6 +66,8 @@ def describe(folder: str, earlier: str | None = None) -> None:
         coverage = [r["coverage_step"] for r in final if r["coverage_step"] is not None]
         borrowed = np.mean([r["subtasks_borrowed"] for r in final])
         created = np.mean([r["subtasks_created"] for r in final])
+        shares = [r["borrowed_share"] for r in final if r.get("borrowed_share") is not None]
+        share = f"; visits in others' subtasks {np.mean(shares):.2f}" if shares else ""
         text = (
             f"{np.mean(coverage):.0f} +- {np.std(coverage, ddof=1) / np.sqrt(len(coverage)):.0f}"
             if len(coverage) > 1
@@ -71,7 +75,7 @@ def describe(folder: str, earlier: str | None = None) -> None:
         )
         print(
             f"   {condition}: library covers the map at step {text}; subtasks created "
-            f"{created:.1f}, borrowed {borrowed:.1f} per forager"
+            f"{created:.1f}, borrowed {borrowed:.1f} per forager{share}"
         )
 
 

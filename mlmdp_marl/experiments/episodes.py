@@ -162,6 +162,9 @@ class EpisodeResult:
         coverage_step: library id -> first step at which the library had seen every state.
         subtasks_created, subtasks_borrowed: agent -> layer-0 subtasks born from its experience,
             and subtasks born from others' experience whose region it entered.
+        borrowed_share: agent -> the fraction of its visits (over the run) to states whose main
+            layer-0 subtask at the end was born from another forager's experience (0 without a
+            library or visits).
         checkpoints: the checkpoint steps.
         joined_at: agent -> step at which it joined (0 for everyone but newcomers).
     """
@@ -175,6 +178,7 @@ class EpisodeResult:
     checkpoints: list[int]
     joined_at: dict[str, int]
     library_of: dict[str, int]
+    borrowed_share: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
 def play_foragers(
@@ -281,6 +285,7 @@ def play_foragers(
                 goals_at[a].append(goals[a])
             pending_checkpoints = pending_checkpoints[1:]
     created, borrowed = {}, {}
+    share = dict.fromkeys(agents, 0.0)
     for a in agents:
         lib = libraries.get(a)
         if lib is None:
@@ -290,6 +295,11 @@ def play_foragers(
         users = lib.subtask_users()
         created[a] = sum(1 for c in creators if c == a)
         borrowed[a] = sum(1 for c, u in zip(creators, users, strict=False) if c != a and a in u)
+        counts = getattr(foragers[a], "counts", None)
+        main = lib.main_subtasks()
+        others = np.array([c != a for c in creators] + [False], dtype=bool)  # [-1]: no subtask
+        if counts is not None and creators and float(np.sum(counts)) > 0:
+            share[a] = float(np.dot(counts, others[main]) / np.sum(counts))
     return EpisodeResult(
         goals_at,
         first_goal,
@@ -300,4 +310,5 @@ def play_foragers(
         checkpoints,
         join_at,
         library_id,
+        share,
     )

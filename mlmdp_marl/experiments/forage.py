@@ -111,6 +111,7 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
                     "coverage_step": coverage,
                     "subtasks_created": result.subtasks_created[agent],
                     "subtasks_borrowed": result.subtasks_borrowed[agent],
+                    "borrowed_share": round(result.borrowed_share.get(agent, 0.0), 6),
                     "joined_at": result.joined_at[agent],
                 }
             )
@@ -152,6 +153,10 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+SUMMARY_COLUMNS = ("goals", "first_goal", "subtasks_created", "subtasks_borrowed", "borrowed_share")
+"""Per-forager columns of the printed table (``borrowed_share``: see ``EpisodeResult``)."""
+
+
 def _final_rows(rows: list[dict]) -> list[dict]:
     last = max(row["checkpoint"] for row in rows)
     return [row for row in rows if row["checkpoint"] == last]
@@ -167,14 +172,19 @@ def _print_summary(rows: list[dict], kind: str, modes, steps: int) -> None:
         if not chosen:
             continue
         row = {"condition": condition}
-        for column in ("goals", "first_goal", "subtasks_created", "subtasks_borrowed"):
+        for column in SUMMARY_COLUMNS:
             summary = summarise(chosen, by=["condition"], value=column, unit="seed")
-            row[column] = f"{summary[0]['mean']:.1f} +- {summary[0]['sem']:.1f}" if summary else "-"
+            digits = 2 if column == "borrowed_share" else 1
+            row[column] = (
+                f"{summary[0]['mean']:.{digits}f} +- {summary[0]['sem']:.{digits}f}"
+                if summary
+                else "-"
+            )
         if sweeper_mean:
             row["of_sweeper"] = f"{np.mean([r['goals'] for r in chosen]) / sweeper_mean:.2f}"
         table.append(row)
     print(f"forage: goals per forager in {steps} steps (mean +- s.e.m. over seeds)")
-    columns = ["condition", "goals", "first_goal", "subtasks_created", "subtasks_borrowed"]
+    columns = ["condition", *SUMMARY_COLUMNS]
     print(format_table(table, columns + (["of_sweeper"] if sweeper_mean else [])))
     if len(modes) == 2:
         per_seed = [dict(r, goals=r["goals"]) for r in final if r["condition"] != "sweeper"]
