@@ -273,6 +273,12 @@ class SharedTaskLibrary:
             raise TypeError(f"agent must be a non-empty string; got {agent!r}")
         if not isinstance(map_only, bool):
             raise ValueError(f"map_only must be a bool; got {map_only!r}")
+        if map_only and self.config.birth_scope != "visits" and agent not in self._agents:
+            raise ValueError(
+                "a map-only member needs birth_scope='visits' (under the other scopes only "
+                "states new to the library make subtasks, so the states it teaches never "
+                f"would); the library has birth_scope={self.config.birth_scope!r}"
+            )
         if agent in self._agents:
             if (agent in self._map_only) != map_only:
                 role = "map-only" if agent in self._map_only else "full"
@@ -423,8 +429,12 @@ class SharedTaskLibrary:
         if waiting > 0 and waiting >= cfg.refresh_growth * self._n_modelled and due:
             self._rebuild()
             changed = True
-        elif visits and due and self._layers and self._unbuilt_subtasks():
-            # "visits": subtasks born on states the map already had; grow the factors
+        elif visits and due and waiting == 0 and self._layers and self._unbuilt_subtasks():
+            # "visits": subtasks born on states the model already has (every seen state is
+            # modelled: waiting == 0), so the factors grow without a base rebuild. With one
+            # forager a birth always comes with a new state (waiting > 0 until the rebuild), so
+            # this never runs and the run is the "library" rule's. It shares the rebuild timer:
+            # at most one build per refresh interval.
             self._last_rebuild = self._step
             self._build_higher(list(self._layers[:1]))
             changed = True
@@ -859,12 +869,26 @@ class SharedTaskLibrary:
         }
         self._birth_states = [[int(x) for x in block] for block in header.get("birth_states", [])]
         self._block_found = [(int(x), str(a)) for x, a in header.get("block_found", [])]
-        self._map_only = {str(agent) for agent in header.get("map_only", [])}
+        map_only = header.get("map_only", [])
+        visited = header.get("visited", {})
+        if (
+            not isinstance(map_only, list)
+            or not set(map_only) <= set(self._agents)
+            or not isinstance(visited, dict)
+            or not set(visited) <= set(self._agents) - set(map_only)
+            or any(
+                not isinstance(states, list)
+                or not all(type(x) is int and 0 <= x < self.n_states for x in states)
+                for states in visited.values()
+            )
+        ):
+            raise TypeError("map_only / visited do not match the library's members and states")
+        self._map_only = set(map_only)
         self._visited = {}
-        for agent, states in header.get("visited", {}).items():
-            seen = self._visited[str(agent)] = bytearray(self.n_states)
+        for agent, states in visited.items():
+            seen = self._visited[agent] = bytearray(self.n_states)
             for state in states:
-                seen[int(state)] = 1
+                seen[state] = 1
         for layer in header["factor_layers"]:
             self._factors[layer] = FactorPair(
                 np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])

@@ -339,11 +339,27 @@ def test_view_tables_carried_over_equal_fresh_tables() -> None:
     for _ in range(399):
         view = library.view()
         if previous is None or previous.view is not view:
+            if previous is not None:  # act rows of the old view, as a group member fills them
+                old = copy.deepcopy(foragers["forager_0"])
+                old._bind(previous.view)
+                old._rows = previous.rows
+                for state in range(0, library.n_states, 7):
+                    old._row(previous.view, state)
             tables = batched_rows.ViewTables(view, previous)
             fresh = batched_rows.ViewTables(view)
             if previous is not None and tables.rows is previous.rows:
                 carried += 1
                 assert np.array_equal(previous.view.local_index, view.local_index)
+                new = copy.deepcopy(foragers["forager_0"])
+                new._bind(view)
+                for state, row in tables.rows.items():  # a carried row is the new view's row
+                    want = new._row(view, state)
+                    assert len(row) == len(want)
+                    for got_item, want_item in zip(row, want, strict=True):
+                        if isinstance(want_item, np.ndarray):
+                            assert np.array_equal(got_item, want_item)
+                        else:
+                            assert got_item == want_item
             n = view.layers[0].n_interior if view.layers else 0
             for local in range(0, n, 3):
                 assert tables.positions(local) == fresh.positions(local)

@@ -99,7 +99,7 @@ def test_library_scope_interleaves_the_foragers_discoveries():
     assert boosted & set(left) and boosted & set(right)  # the contrast the option fixes
 
 
-@pytest.mark.parametrize("scope", ["creator", "creator_block", "forager"])
+@pytest.mark.parametrize("scope", ["creator", "creator_block", "forager", "visits"])
 def test_birth_scopes_are_independent_of_the_record_order(scope):
     config = OnlineConfig(genesis_factors=(3, 2), birth_scope=scope, nmf_interval=20)
     passive, moves, agents = env_tables(rooms_env(n_agents=3))

@@ -45,6 +45,34 @@ def test_visits_with_one_forager_is_the_library_rule_bit_for_bit():
     assert_snapshots_equal(snapshot(library_a), snapshot(library_b))
 
 
+@pytest.mark.parametrize("growth, buffer", [(0.3, None), (0.0, 50), (0.3, 50)])
+def test_visits_is_the_library_rule_with_held_back_rebuilds_and_a_buffer(growth, buffer):
+    """Rebuilds held back by refresh_growth (and a buffer's higher-layer builds) do not make
+    "visits" grow factors the library rule would not: one forager, step by step."""
+    passive, moves, agents = env_tables(rooms_env(n_agents=1, n_rooms=6))
+    stream = random_walk_stream(passive, agents[:1], 0, 400, seed=1)
+    libraries = [
+        SharedTaskLibrary(
+            passive,
+            moves,
+            OnlineConfig(
+                genesis_factors=(3, 2),
+                nmf_interval=20,
+                refresh_growth=growth,
+                buffer_size=buffer,
+                birth_scope=scope,
+            ),
+            agents=agents[:1],
+        )
+        for scope in ("library", "visits")
+    ]
+    for t, step in enumerate(stream):
+        for library in libraries:
+            feed(library, [step])
+        assert_snapshots_equal(snapshot(libraries[0]), snapshot(libraries[1]), f"step {t}")
+    assert libraries[0].n_subtasks(0) >= 4
+
+
 def _walk(library, agent, states):
     for a, b in zip(states[:-1], states[1:], strict=True):
         library.record(agent, Experience(a, b, 0.0))
@@ -53,7 +81,9 @@ def _walk(library, agent, states):
 
 def test_map_only_records_teach_states_and_nothing_else():
     passive, moves, _ = env_tables(rooms_env(n_agents=2))
-    config = OnlineConfig(genesis_factors=(4, 2), birth_scope="visits", refresh_interval=1)
+    config = OnlineConfig(
+        genesis_factors=(4, 2), birth_scope="visits", refresh_interval=1, buffer_size=100
+    )
     library = SharedTaskLibrary(passive, moves, config, agents=["a"])
     library.join("m", map_only=True)
     assert library.agents == ("a", "m") and library.map_members == ("m",)
@@ -64,6 +94,7 @@ def test_map_only_records_teach_states_and_nothing_else():
     assert library.n_subtasks(0) == 0  # but no subtask: the map-only member makes none
     assert not library.view().shared_counts.any()
     assert library.subtask_users() == ()
+    assert len(library._buffer) == 0  # nor the higher-layer buffer
     # "a" now walks the known states: its first visits make its own subtasks
     _walk(library, "a", path)
     assert library.n_seen == 12
@@ -72,6 +103,7 @@ def test_map_only_records_teach_states_and_nothing_else():
     assert library._birth_states == [path[0:4], path[4:8], path[8:12]]
     assert all(users == frozenset({"a"}) for users in library.subtask_users())
     assert library.view().shared_counts.sum() == 11  # a's 11 visits only
+    assert list(library._buffer) == path[1:]
     states = np.asarray(library.view().layers[0].states)
     D = library.view().factors[0].subtask_factor
     assert D.shape[1] == 3  # the factors grew although no state was new to the library
@@ -92,6 +124,19 @@ def test_a_map_only_member_can_not_change_role_and_bad_flags_are_rejected():
     with pytest.raises(ValueError, match="map_only must be a bool"):
         library.join("x", map_only=1)
     assert library.agents == ("a", "m") and library.map_members == ("m",)
+    for scope in ("library", "creator", "creator_block", "forager"):
+        other = SharedTaskLibrary(passive, moves, OnlineConfig(birth_scope=scope), agents=["a"])
+        with pytest.raises(ValueError, match="needs birth_scope='visits'"):
+            other.join("m", map_only=True)
+        assert other.agents == ("a",) and other.map_members == ()
+    with pytest.raises(ValueError, match="birth_scope 'visits'"):
+        make_foragers(
+            "online",
+            rooms_env(n_agents=2),
+            0,
+            config=OnlineConfig(birth_scope="creator"),
+            library="map",
+        )
     with pytest.raises(ValueError, match="finite"):
         library.record("m", Experience(0, 1, float("nan")))
     library.commit()
@@ -144,6 +189,11 @@ def test_map_libraries_share_the_map_and_keep_their_own_subtasks():
     result = play_foragers(env, foragers, libraries, seed=5, steps=800, checkpoints=[800])
     seen = [set(libraries[a].seen_states.tolist()) for a in agents]
     assert seen[0] == seen[1] == seen[2]  # one map, learned from all three
+    starts = set(env.unwrapped.layout.start_states.tolist())
+    anyone = set().union(*(np.flatnonzero(foragers[a].counts).tolist() for a in agents))
+    assert seen[0] == anyone | (starts & seen[0])  # exactly the states somebody was in
+    # some forager's library knows states that forager was never in: it learned them from others
+    assert any(np.count_nonzero(foragers[a].counts) + len(starts) < len(seen[0]) for a in agents)
     for a in agents:
         library = libraries[a]
         assert library.n_subtasks(0) >= 2
@@ -152,11 +202,6 @@ def test_map_libraries_share_the_map_and_keep_their_own_subtasks():
         assert result.subtasks_created[a] == library.n_subtasks(0)
         own = foragers[a].counts
         np.testing.assert_array_equal(library.view().shared_counts, own)  # its visits only
-    # the same seeds with independent libraries: the map of each is only its own
-    env2 = make_env(n_agents=3, max_cycles=800, n_rooms=6)
-    foragers2, libraries2 = make_foragers("online", env2, 5, library="independent")
-    play_foragers(env2, foragers2, libraries2, seed=5, steps=800, checkpoints=[800])
-    assert all(libraries2[a].n_seen <= libraries[a].n_seen for a in agents)
 
 
 def test_map_mode_is_deterministic_in_any_dict_order():
@@ -194,3 +239,42 @@ def test_borrowed_share_is_the_visit_weighted_share_of_others_subtasks():
         foragers, libraries = make_foragers("online", env, 2, library=mode)
         result = play_foragers(env, foragers, libraries, seed=2, steps=400, checkpoints=[400])
         assert set(result.borrowed_share.values()) == {0.0}
+
+
+def _rewrite_header(path, change):
+    """A well-formed library file at ``path`` with its JSON header changed by ``change``."""
+    import hashlib
+    import json
+
+    blob = path.read_bytes()
+    magic, start = blob[:8], 8 + 32 + 8
+    size = int.from_bytes(blob[start - 8 : start], "little")
+    header = change(json.loads(blob[start : start + size]))
+    raw = json.dumps(header, sort_keys=True).encode()
+    body = len(raw).to_bytes(8, "little") + raw + blob[start + size :]
+    path.write_bytes(magic + hashlib.sha256(body).digest() + body)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda h: {**h, "map_only": ["ghost"]},
+        lambda h: {**h, "map_only": "m"},
+        lambda h: {**h, "visited": {"a": [-1]}},
+        lambda h: {**h, "visited": {"a": [10**6]}},
+        lambda h: {**h, "visited": {"m": [0]}},  # a map-only member has no first visits
+        lambda h: {**h, "visited": {"a": "0"}},
+    ],
+)
+def test_a_malformed_map_header_is_rejected(tmp_path, change):
+    passive, moves, _ = env_tables(rooms_env(n_agents=2))
+    library = SharedTaskLibrary(passive, moves, VISITS, agents=["a"])
+    library.join("m", map_only=True)
+    _walk(library, "m", list(range(6)))
+    _walk(library, "a", list(range(4)))
+    path = tmp_path / "map.bin"
+    library.save(path)
+    SharedTaskLibrary.load(path, passive, moves, VISITS)  # the file itself loads
+    _rewrite_header(path, change)
+    with pytest.raises(ValueError, match="malformed"):
+        SharedTaskLibrary.load(path, passive, moves, VISITS)

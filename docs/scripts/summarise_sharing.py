@@ -26,8 +26,10 @@ def describe(folder: str, earlier: str | None = None) -> None:
         before, _ = read_results(earlier)
         rows = rows + [{**r, "condition": r["condition"] + "-before"} for r in before]
     conditions = sorted({r["condition"] for r in rows if r["condition"] != "sweeper"})
-    # the treatment: this folder's shared condition (else its first one, e.g. "online-map")
-    shared = next((c for c in own if c.endswith("-shared")), own[0])
+    if not own:
+        raise SystemExit(f"{folder}: no forager condition to summarise (only a sweeper?)")
+    # the treatment: this folder's shared condition, else its map-only one, else its first
+    shared = next((c for suffix in ("-shared", "-map") for c in own if c.endswith(suffix)), own[0])
     baselines = [c for c in conditions if c != shared]
     newcomer = config.get("newcomer_at")
     print(

@@ -301,7 +301,7 @@ class ViewTables:
             row = rows_of.get(state)
             if row is None:
                 if len(rows_of) >= DENSE_ROWS:
-                    rows_of.clear()  # bounded: never a second copy of the basis
+                    rows_of.clear()  # bounded: at most DENSE_ROWS rows of the basis
                 row = rows_of[state] = dense[state].copy()
             rows.append(row)
         return np.array(rows)

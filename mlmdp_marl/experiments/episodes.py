@@ -95,7 +95,8 @@ def make_foragers(
         config: the OnlineConfig of the LMDP foragers' libraries.
         library: "shared" (one library for all foragers), "independent" (one each),
             "newcomer-fresh" (all but the last forager share one; the last has its own) or
-            "map" (one each, grown with ``birth_scope="visits"``, in which every other forager
+            "map" (one each, grown with ``birth_scope="visits"``, which replaces the default
+            "library" scope; any other scope raises; in each library every other forager
             is a map-only member: the map is learned from everyone's experience, each
             forager's subtasks and hierarchy from its own first visits).
         agent_params: extra keyword arguments for the baseline constructors.
@@ -122,6 +123,11 @@ def make_foragers(
     if kind in ("online", "explore", "hier", "passive"):
         config = config or OnlineConfig()
         if library == "map":
+            if config.birth_scope not in ("library", "visits"):
+                raise ValueError(
+                    "library='map' grows each forager's subtasks from its own first visits "
+                    f"(birth_scope 'visits'); got birth_scope={config.birth_scope!r}"
+                )
             config = dataclasses.replace(config, birth_scope="visits")
         one = library in ("shared", "newcomer-fresh")
         shared = SharedTaskLibrary.from_env(env, config) if one else None

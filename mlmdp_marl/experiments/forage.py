@@ -121,8 +121,16 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
 def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=4, quick=2)
     steps = args.steps or (1000 if args.quick else 5000)
+    birth_scope = args.birth_scope
+    if args.library == "map":  # its own subtasks from its own first visits (make_foragers)
+        if birth_scope not in ("library", "visits"):
+            raise SystemExit(
+                f"forage: --library map grows subtasks with birth scope 'visits'; got "
+                f"--birth-scope {birth_scope}"
+            )
+        birth_scope = "visits"
     config = OnlineConfig(
-        count_scope=args.count_scope, hierarchy=args.hierarchy, birth_scope=args.birth_scope
+        count_scope=args.count_scope, hierarchy=args.hierarchy, birth_scope=birth_scope
     )
     params = {
         "n_agents": args.agents,
