@@ -452,16 +452,9 @@ class SharedTaskLibrary:
         return self.version
 
     def _apply(self, agent: str, experience: Experience) -> bool:
-        changed = False
-        genesis = self.config.birth_scope != "visits"  # "visits": from _first_visits instead
-        for state in (experience.state, experience.state_next):
-            state = int(state)
-            if not self._is_seen[state]:
-                self._is_seen[state] = 1
-                self._seen.append(state)
-                if genesis:
-                    self._count_new(0, agent, state)
-                changed = True
+        # "visits": genesis comes from _first_visits, not from the library's discoveries
+        genesis = agent if self.config.birth_scope != "visits" else None
+        changed = self._learn_map(experience, genesis)
         self._count_visit(agent, int(experience.state_next))
         return changed
 
@@ -471,14 +464,18 @@ class SharedTaskLibrary:
         built = factors.n_subtasks if factors is not None else 0
         return bool(self._subtask_counts) and self._subtask_counts[0] > built
 
-    def _learn_map(self, experience: Experience) -> bool:
-        """A map-only member's record: the states it reaches join the map, nothing else."""
+    def _learn_map(self, experience: Experience, genesis: str | None = None) -> bool:
+        """The states of a record that are new to the library join the map (True if any);
+        each counts towards the genesis of ``genesis``'s subtasks (None: no genesis, as for
+        a map-only member's record)."""
         changed = False
         for state in (experience.state, experience.state_next):
             state = int(state)
             if not self._is_seen[state]:
                 self._is_seen[state] = 1
                 self._seen.append(state)
+                if genesis is not None:
+                    self._count_new(0, genesis, state)
                 changed = True
         return changed
 

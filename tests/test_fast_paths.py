@@ -20,10 +20,8 @@ import pytest
 from library_fixtures import (
     SMALL_CONFIG,
     assert_snapshots_equal,
-    env_tables,
     feed,
     random_walk_stream,
-    rooms_env,
     snapshot,
 )
 
@@ -34,11 +32,6 @@ from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
 AGENTS = ["forager_0", "forager_1", "forager_2"]
-
-
-@pytest.fixture(scope="module")
-def tables():
-    return env_tables(rooms_env(n_agents=3))
 
 
 @pytest.fixture(scope="module")

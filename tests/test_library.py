@@ -8,7 +8,6 @@ import scipy.sparse as sp
 from library_fixtures import (
     SMALL_CONFIG,
     assert_snapshots_equal,
-    env_tables,
     feed,
     random_walk_stream,
     rooms_env,
@@ -22,11 +21,6 @@ from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
 AGENTS = ["forager_0", "forager_1", "forager_2"]
-
-
-@pytest.fixture(scope="module")
-def tables():
-    return env_tables(rooms_env(n_agents=3))
 
 
 def spread_stream(passive, agents, steps, seed):

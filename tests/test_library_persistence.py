@@ -55,11 +55,6 @@ CONFIGS = {
 
 
 @pytest.fixture(scope="module")
-def tables():
-    return env_tables(rooms_env(n_agents=3))
-
-
-@pytest.fixture(scope="module")
 def stream(tables):
     passive, _, agents = tables
     layout = rooms_env().unwrapped.layout

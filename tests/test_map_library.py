@@ -278,3 +278,33 @@ def test_a_malformed_map_header_is_rejected(tmp_path, change):
     _rewrite_header(path, change)
     with pytest.raises(ValueError, match="malformed"):
         SharedTaskLibrary.load(path, passive, moves, VISITS)
+
+
+def test_library_config_gives_map_libraries_the_visits_scope():
+    from mlmdp_marl.experiments.episodes import library_config
+
+    default = OnlineConfig()
+    assert library_config(default, "shared") is default
+    assert library_config(OnlineConfig(birth_scope="creator"), "independent").birth_scope == (
+        "creator"
+    )
+    assert library_config(default, "map").birth_scope == "visits"
+    assert library_config(default, "map").genesis_factors == default.genesis_factors
+    with pytest.raises(ValueError, match="birth_scope 'visits'"):
+        library_config(OnlineConfig(birth_scope="forager"), "map")
+
+
+def test_forage_records_the_visits_scope_and_rejects_another(tmp_path):
+    from mlmdp_marl.experiments import cli
+    from mlmdp_marl.experiments.results import read_results
+
+    out = tmp_path / "map"
+    common = ["forage", "--agents", "2", "--steps", "300", "--runs", "1", "--jobs", "1"]
+    common += ["--no-sweeper", "--no-progress", "--backend", "serial", "--library", "map"]
+    assert cli.main([*common, "--out", str(out)]) == 0
+    rows, manifest = read_results(out)
+    assert manifest["config"]["config"]["birth_scope"] == "visits"
+    assert {r["condition"] for r in rows} == {"online-map"}
+    with pytest.raises(SystemExit, match="birth_scope 'visits'"):
+        cli.main([*common, "--birth-scope", "creator", "--out", str(tmp_path / "bad")])
+    assert not (tmp_path / "bad").exists()

@@ -23,6 +23,7 @@ __all__ = [
     "AGENT_KINDS",
     "EpisodeResult",
     "make_env",
+    "library_config",
     "make_foragers",
     "play_foragers",
 ]
@@ -77,6 +78,23 @@ def make_env(
     )
 
 
+def library_config(config: OnlineConfig, library: str) -> OnlineConfig:
+    """The config the libraries of ``make_foragers(library=...)`` grow with: ``config``, but
+    for ``"map"`` with ``birth_scope="visits"`` (from the default "library").
+
+    Raises:
+        ValueError: ``"map"`` with another explicit birth scope.
+    """
+    if library != "map":
+        return config
+    if config.birth_scope not in ("library", "visits"):
+        raise ValueError(
+            "library='map' grows each forager's subtasks from its own first visits "
+            f"(birth_scope 'visits'); got birth_scope={config.birth_scope!r}"
+        )
+    return dataclasses.replace(config, birth_scope="visits")
+
+
 def make_foragers(
     kind: str,
     env: Any,
@@ -121,14 +139,7 @@ def make_foragers(
     foragers: dict[str, Any] = {}
     libraries: dict[str, Any] = {a: None for a in agents}
     if kind in ("online", "explore", "hier", "passive"):
-        config = config or OnlineConfig()
-        if library == "map":
-            if config.birth_scope not in ("library", "visits"):
-                raise ValueError(
-                    "library='map' grows each forager's subtasks from its own first visits "
-                    f"(birth_scope 'visits'); got birth_scope={config.birth_scope!r}"
-                )
-            config = dataclasses.replace(config, birth_scope="visits")
+        config = library_config(config or OnlineConfig(), library)
         one = library in ("shared", "newcomer-fresh")
         shared = SharedTaskLibrary.from_env(env, config) if one else None
         for a in agents:
@@ -302,10 +313,10 @@ def play_foragers(
         created[a] = sum(1 for c in creators if c == a)
         borrowed[a] = sum(1 for c, u in zip(creators, users, strict=False) if c != a and a in u)
         counts = getattr(foragers[a], "counts", None)
-        main = lib.main_subtasks()
-        others = np.array([c != a for c in creators] + [False], dtype=bool)  # [-1]: no subtask
-        if counts is not None and creators and float(np.sum(counts)) > 0:
-            share[a] = float(np.dot(counts, others[main]) / np.sum(counts))
+        visits = float(np.sum(counts)) if counts is not None else 0.0
+        if creators and visits > 0:
+            others = np.array([c != a for c in creators] + [False])  # [-1]: no subtask
+            share[a] = float(np.dot(counts, others[lib.main_subtasks()]) / visits)
     return EpisodeResult(
         goals_at,
         first_goal,

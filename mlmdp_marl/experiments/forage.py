@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 
 from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
-from mlmdp_marl.experiments.episodes import AGENT_KINDS, make_env, make_foragers, play_foragers
+from mlmdp_marl.experiments.episodes import (
+    AGENT_KINDS,
+    library_config,
+    make_env,
+    make_foragers,
+    play_foragers,
+)
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
 from mlmdp_marl.online import BIRTH_SCOPES, OnlineConfig
@@ -121,17 +127,13 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
 def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=4, quick=2)
     steps = args.steps or (1000 if args.quick else 5000)
-    birth_scope = args.birth_scope
-    if args.library == "map":  # its own subtasks from its own first visits (make_foragers)
-        if birth_scope not in ("library", "visits"):
-            raise SystemExit(
-                f"forage: --library map grows subtasks with birth scope 'visits'; got "
-                f"--birth-scope {birth_scope}"
-            )
-        birth_scope = "visits"
     config = OnlineConfig(
-        count_scope=args.count_scope, hierarchy=args.hierarchy, birth_scope=birth_scope
+        count_scope=args.count_scope, hierarchy=args.hierarchy, birth_scope=args.birth_scope
     )
+    try:  # record the scope the libraries grow with ("visits" for --library map)
+        config = library_config(config, args.library)
+    except ValueError as error:
+        raise SystemExit(f"forage: {error}") from error
     params = {
         "n_agents": args.agents,
         "steps": steps,
