@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 __all__ = ["Experience"]
 
 
-@dataclass(frozen=True)
-class Experience:
-    """One physical transition of one forager: ``state -> state_next`` with its reward."""
+class Experience(NamedTuple):
+    """One physical transition of one forager: ``state -> state_next`` with its reward.
+
+    An immutable record, a named tuple as ``dm_env.TimeStep`` is: it is made once per forager
+    and step, and a tuple is built in C, where a frozen dataclass sets each field through
+    ``object.__setattr__`` (about half the cost per record).
+    """
 
     state: int
     state_next: int

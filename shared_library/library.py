@@ -366,11 +366,7 @@ class SharedTaskLibrary:
         if experience is None:
             return
         if type(experience) is Experience:  # the common case, checked in a few exact tests
-            state, state_next, reward = (
-                experience.state,
-                experience.state_next,
-                experience.reward,
-            )
+            state, state_next, reward = experience
             n = self.n_states
             if (
                 type(state) is int
@@ -401,7 +397,11 @@ class SharedTaskLibrary:
                 )
         if not np.isfinite(experience.reward):
             raise ValueError(f"experience.reward must be finite; got {experience.reward!r}")
-        self._pending.setdefault(agent, []).append(experience)
+        # queued as plain ints and a float, as the fast path's records are (commit unpacks them)
+        record = Experience(
+            int(experience.state), int(experience.state_next), float(experience.reward)
+        )
+        self._pending.setdefault(agent, []).append(record)
 
     def commit(self) -> int:
         """Apply queued records in sorted forager order, grow and refresh; return the version."""
@@ -417,8 +417,8 @@ class SharedTaskLibrary:
             for experience in pending[agent]:
                 if visits:
                     self._first_visits(agent, experience)
-                state_next = int(experience.state_next)
-                if is_seen[int(experience.state)] and is_seen[state_next]:
+                state, state_next, _ = experience  # ints (record queues them so)
+                if is_seen[state] and is_seen[state_next]:
                     self._count_visit(agent, state_next)  # nothing new: no genesis
                 else:
                     changed |= self._apply(agent, experience)  # a state seen for the first time

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -45,9 +44,8 @@ def new_library(tables, config=SMALL_CONFIG):
     return SharedTaskLibrary(passive, moves, config, agents=list(AGENTS))
 
 
-@dataclass(frozen=True)
 class _Subclassed(Experience):
-    pass
+    __slots__ = ()
 
 
 VARIANTS = {

@@ -23,9 +23,13 @@ from __future__ import annotations
 
 from bisect import bisect_right
 from collections.abc import Callable
+from functools import reduce as _reduce
 from itertools import accumulate as _accumulate
+from itertools import repeat as _repeat
 from math import isfinite
+from operator import add as _add_float
 from operator import mul as _mul
+from operator import truediv as _truediv
 
 import numpy as np
 
@@ -277,20 +281,24 @@ class HierarchicalForager:
         else:
             z = self._frontier_row(view, row, desirability)
         weights = list(map(_mul, probs, z))  # p * z: z has one entry per row entry
-        total = weights[0]
-        for w in weights[1:]:
-            total += w
+        total = _reduce(_add_float, weights)  # left to right, as the loop numpy runs
         if not total > 0 or not isfinite(total):
-            total = probs[0]
-            for p in probs[1:]:
-                total += p
+            total = _reduce(_add_float, probs)
             weights = probs
+        if not self._mixture and self._alpha == 0.0:
+            # 0 p + 1 e = e exactly (e >= +0): _draw of e = weights / total, inlined
+            cumulative = list(_accumulate(map(_truediv, weights, _repeat(total))))
+            target = self.rng.random() * cumulative[-1]
+            if min(weights) < 0:  # e < 0 where w < 0 (total > 0): as _draw
+                index = int(np.searchsorted(np.array(cumulative), target, side="right"))
+            else:
+                index = bisect_right(cumulative, target)
+            last = len(cumulative) - 1
+            return actions[index if index < last else last]
         explore = [w / total for w in weights]
         if self._mixture:
             return actions[self._mixture_fast(view, state, row, explore)]
         alpha = self._alpha
-        if alpha == 0.0:  # 0 p + 1 e = e exactly (e >= +0)
-            return actions[_draw(explore, self.rng)]
         beta = 1.0 - alpha
         return actions[
             _draw([alpha * p + beta * e for p, e in zip(probs, explore, strict=True)], self.rng)
@@ -322,15 +330,14 @@ class HierarchicalForager:
         view: object = None,
     ) -> Experience:
         """Count the visit to ``observation_next`` and return the transition for the library."""
-        kind = type(observation)
-        if (kind is _INT64 or kind is int) and 0 <= observation < self.n_states:
-            state = int(observation)
-        else:
+        n = self.n_states
+        kind = type(observation)  # int first: comparing numpy scalars costs more
+        state = int(observation) if kind is _INT64 or kind is int else -1
+        if not 0 <= state < n:
             state = self._state(observation, "observation")
         kind = type(observation_next)
-        if (kind is _INT64 or kind is int) and 0 <= observation_next < self.n_states:
-            state_next = int(observation_next)
-        else:
+        state_next = int(observation_next) if kind is _INT64 or kind is int else -1
+        if not 0 <= state_next < n:
             state_next = self._state(observation_next, "observation_next")
         self.counts[state_next] += 1.0
         self._base_age += 1
@@ -567,11 +574,13 @@ class HierarchicalForager:
 
     def _update_count(self, view: object, state_next: int) -> None:
         """Incremental (E22) update of the composed desirability after one visit."""
-        local = int(view.local_index[state_next])
-        if local < 0 or self.condition == "hier":
-            return
-        if view is not self._view or self._decay is None:
+        if self._decay is None or view is not self._view:
+            if self.condition == "hier":  # no base-layer novelty: nothing to update
+                return
             self._decay = float(np.exp(-view.config.novelty_sharpness))
+        local = view.local_index.item(state_next)
+        if local < 0:
+            return
         weights = self._weights
         old = weights.item(local)
         if old == 0.0:  # a flushed copy: 0 * decay = 0, and z + Z[:, local] * 0 = z (z >= +0)

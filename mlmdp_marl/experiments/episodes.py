@@ -235,7 +235,6 @@ def play_foragers(
     # Per-agent lookups hoisted out of the loop; one view per library and step (view() is
     # cached by the library until its version changes, so every forager of a library gets the
     # same object as before).
-    table = [(a, foragers[a], libraries.get(a), join_at[a], visited[a]) for a in agents]
     # the other libraries a forager's experience teaches the map to (map-only membership)
     feeds = {
         a: [
@@ -245,9 +244,10 @@ def play_foragers(
         ]
         for a in agents
     }
+    table = [(a, foragers[a], libraries.get(a), join_at[a], visited[a], feeds[a]) for a in agents]
     late = max(join_at.values(), default=0)  # after this step nobody waits any more
     lib_index = {id(lib): i for i, lib in enumerate(unique_libraries)}
-    agent_lib = [(lib_index[id(lib)] if lib is not None else -1) for _, _, lib, _, _ in table]
+    agent_lib = [(lib_index[id(lib)] if lib is not None else -1) for _, _, lib, _, _, _ in table]
     pending_checkpoints = list(checkpoints)
     # foragers sharing a library recompose their due tasks in one batch (agents.batched)
     groups = [
@@ -270,28 +270,28 @@ def play_foragers(
             last_views = lib_views
         actions = {}
         if step > late:
-            for a, forager, _, _, _ in table:
+            for a, forager, _, _, _, _ in table:
                 actions[a] = forager.act(observations[a], views[a])
         else:
-            for a, forager, _, joins, _ in table:
+            for a, forager, _, joins, _, _ in table:
                 actions[a] = 0 if step <= joins else forager.act(observations[a], views[a])
         observations_next, rewards, _, _, _ = env.step(actions)
-        for a, forager, lib, joins, seen in table:
+        for a, forager, lib, joins, seen, feed in table:
             if step <= joins:
                 continue
             reward = rewards[a]
-            experience = forager.observe(
-                observations[a], actions[a], reward, observations_next[a], views[a]
-            )
-            seen[int(observations_next[a])] = True
+            state_next = observations_next[a]
+            experience = forager.observe(observations[a], actions[a], reward, state_next, views[a])
+            seen[state_next] = True
             if reward > 0:
                 goals[a] += 1
                 if first_goal[a] is None:
                     first_goal[a] = step - joins
             if lib is not None:
                 lib.record(a, experience)
-            for other in feeds[a]:
-                other.record(a, experience)
+            if feed:
+                for other in feed:
+                    other.record(a, experience)
         for index, lib in enumerate(unique_libraries):
             lib.commit()
             if coverage[index] is None and lib.n_seen == n_states:
