@@ -24,12 +24,9 @@ from __future__ import annotations
 from bisect import bisect_right
 from collections.abc import Callable
 from functools import reduce as _reduce
-from itertools import accumulate as _accumulate
-from itertools import repeat as _repeat
 from math import isfinite
 from operator import add as _add_float
 from operator import mul as _mul
-from operator import truediv as _truediv
 
 import numpy as np
 
@@ -50,14 +47,26 @@ _sum = np.add.reduce
 _cumsum = np.add.accumulate
 _add, _multiply, _divide = np.add, np.multiply, np.divide
 _UNBOUND = object()  # no view seen yet
+_tuple_new = tuple.__new__
 
 
-def _draw(weights: list, rng: np.random.Generator) -> int:
-    """:func:`~mlmdp_marl.policies.sample_index` of a short list of floats: the same cumulative
-    sums (np.cumsum adds left to right), the same single ``rng.random()`` and the same search."""
-    cumulative = list(_accumulate(weights))  # left to right
-    target = rng.random() * cumulative[-1]
-    if min(weights) < 0:  # not sorted: leave the search to numpy, as sample_index does
+def _draw(weights: list, rng: np.random.Generator, total: float = 1.0) -> int:
+    """:func:`~mlmdp_marl.policies.sample_index` of ``weights / total`` for a short list of
+    floats: the same cumulative sums (np.cumsum adds left to right), the same single
+    ``rng.random()`` and the same search (numpy's where an entry is negative, as
+    sample_index; bisect, its equal on sorted sums, elsewhere). ``total`` > 0 divides every
+    entry first (1.0: the weights as they are, x / 1.0 == x)."""
+    running = weights[0] / total
+    cumulative = [running]
+    negative = running < 0.0
+    for weight in weights[1:]:
+        entry = weight / total
+        if entry < 0.0:
+            negative = True
+        running += entry
+        cumulative.append(running)
+    target = rng.random() * running
+    if negative:  # not sorted: leave the search to numpy, as sample_index does
         index = int(np.searchsorted(np.array(cumulative), target, side="right"))
     else:
         index = bisect_right(cumulative, target)
@@ -285,16 +294,8 @@ class HierarchicalForager:
         if not total > 0 or not isfinite(total):
             total = _reduce(_add_float, probs)
             weights = probs
-        if not self._mixture and self._alpha == 0.0:
-            # 0 p + 1 e = e exactly (e >= +0): _draw of e = weights / total, inlined
-            cumulative = list(_accumulate(map(_truediv, weights, _repeat(total))))
-            target = self.rng.random() * cumulative[-1]
-            if min(weights) < 0:  # e < 0 where w < 0 (total > 0): as _draw
-                index = int(np.searchsorted(np.array(cumulative), target, side="right"))
-            else:
-                index = bisect_right(cumulative, target)
-            last = len(cumulative) - 1
-            return actions[index if index < last else last]
+        if not self._mixture and self._alpha == 0.0:  # 0 p + 1 e = e exactly (e >= +0)
+            return actions[_draw(weights, self.rng, total)]  # e = weights / total
         explore = [w / total for w in weights]
         if self._mixture:
             return actions[self._mixture_fast(view, state, row, explore)]
@@ -344,7 +345,8 @@ class HierarchicalForager:
         if view is not None and self._version == view.version and self._weights.size:
             self._update_count(view, state_next)
         self._since_refresh += 1
-        return Experience(state, state_next, float(reward))
+        # the record, built as Experience(...) would be, without the named tuple's Python __new__
+        return _tuple_new(Experience, (state, state_next, float(reward)))
 
     # ------------------------------------------------------------------ internals
     def _state(self, observation: object, name: str) -> int:
