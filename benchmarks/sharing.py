@@ -44,6 +44,7 @@ Usage (from the repository root)::
     python benchmarks/sharing.py --skip-memory --steps 20000
     python benchmarks/sharing.py --skip-throughput --out benchmarks/sharing_memory.json
     python benchmarks/sharing.py --skip-memory --batching exact
+    python benchmarks/sharing.py --skip-memory --rounds 3 --marginal 30000   # + marginal rate
 """
 
 from __future__ import annotations
@@ -115,15 +116,36 @@ def timed_sharing(n_agents: int, steps: int) -> dict:
     }
 
 
-def bench_sharing(steps: int, rounds: int) -> list[dict]:
+def bench_sharing(steps: int, rounds: int, marginal: int = 0) -> list[dict]:
+    """Rows per K. ``marginal`` > ``steps``: also time runs of ``marginal`` steps, and report
+    the marginal rate K (marginal - steps) / (T(marginal) - T(steps)) of the best times: the
+    rate once the library's early growth (most rebuilds, the first NMF refreshes) is paid."""
     runs: dict[int, list[dict]] = {k: [] for k in AGENT_COUNTS}
+    longer: dict[int, list[dict]] = {k: [] for k in AGENT_COUNTS}
     for index in range(rounds):
         for k in AGENT_COUNTS:
             runs[k].append(timed_sharing(k, steps))
             print(f"  round {index + 1}: {k} forager(s) {runs[k][-1]['wall_s']:7.2f} s")
+            if marginal > steps:
+                longer[k].append(timed_sharing(k, marginal))
+                print(
+                    f"  round {index + 1}: {k} forager(s) {longer[k][-1]['wall_s']:7.2f} s "
+                    f"({marginal:,} steps)"
+                )
     rows = []
     for k in AGENT_COUNTS:
         best = min(runs[k], key=lambda r: r["wall_s"])
+        if longer[k]:
+            extra = min(r["wall_s"] for r in longer[k]) - best["wall_s"]
+            extra_cpu = min(r["cpu_s"] for r in longer[k]) - min(r["cpu_s"] for r in runs[k])
+            margins = {
+                "marginal_steps": marginal,
+                "marginal_agent_steps_per_s": k * (marginal - steps) / extra,
+                "marginal_agent_steps_per_cpu_s": k * (marginal - steps) / extra_cpu,
+                "all_wall_s_marginal": [r["wall_s"] for r in longer[k]],
+            }
+        else:
+            margins = {}
         rows.append(
             {
                 "foragers": k,
@@ -137,6 +159,7 @@ def bench_sharing(steps: int, rounds: int) -> list[dict]:
                 "goals": best["goals"],
                 "coverage_step": best["coverage_step"],
                 "library": best["library"],
+                **margins,
             }
         )
     single = rows[0]["agent_steps_per_s"]
@@ -145,6 +168,13 @@ def bench_sharing(steps: int, rounds: int) -> list[dict]:
         row["share_by_cpu"] = row["agent_steps_per_cpu_s"] / (
             row["foragers"] * rows[0]["agent_steps_per_cpu_s"]
         )
+        if "marginal_agent_steps_per_s" in row:
+            row["marginal_share"] = row["marginal_agent_steps_per_s"] / (
+                row["foragers"] * rows[0]["marginal_agent_steps_per_s"]
+            )
+            row["marginal_share_by_cpu"] = row["marginal_agent_steps_per_cpu_s"] / (
+                row["foragers"] * rows[0]["marginal_agent_steps_per_cpu_s"]
+            )
     return rows
 
 
@@ -440,6 +470,13 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=10_000, help="env steps per run (10,000)")
     parser.add_argument("--rounds", type=int, default=2, help="timed rounds of every K")
+    parser.add_argument(
+        "--marginal",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="also time STEPS-step runs and report the marginal rate between --steps and STEPS",
+    )
     parser.add_argument("--quick", action="store_true", help="2,000 steps, 1 round, small N")
     parser.add_argument("--skip-memory", action="store_true")
     parser.add_argument("--skip-throughput", action="store_true")
@@ -473,7 +510,7 @@ def main() -> int:
                 f"throughput: {steps:,} env steps per run, {N_ROOMS} rooms, best of {rounds}, "
                 f"batching {args.batching}"
             )
-            rows = bench_sharing(steps, rounds)
+            rows = bench_sharing(steps, rounds, 0 if args.quick else args.marginal)
         print()
         print(
             "| foragers | best wall s | best CPU s | agent-steps/s (wall) | agent-steps/s (CPU) "
@@ -494,6 +531,15 @@ def main() -> int:
             f"rate(8) / (8 rate(1)) = {share8:.2f} wall clock ({share8_cpu:.2f} by CPU time): "
             f"target >= {TARGET_SHARE} {'met' if met else 'missed'}"
         )
+        if "marginal_share" in rows[-1]:
+            print(
+                f"marginal, steps {steps:,} -> {rows[-1]['marginal_steps']:,}: "
+                + ", ".join(
+                    f"K={row['foragers']} {row['marginal_agent_steps_per_s']:,.0f} agent-steps/s "
+                    f"({row['marginal_share']:.2f})"
+                    for row in rows
+                )
+            )
 
     memory, fits = [], None
     if not args.skip_memory:
@@ -557,6 +603,8 @@ def main() -> int:
         "batching": args.batching,
         "share_8": share8,
         "share_8_cpu": share8_cpu,
+        "marginal_steps": args.marginal if rows and "marginal_share" in rows[-1] else None,
+        "marginal_share_8": rows[-1].get("marginal_share") if rows else None,
         "target_met": met,
         "throughput": rows,
         "memory_map": f"{GRID_ROOMS}x{GRID_ROOMS} rooms of {ROOM_SIDE}x{ROOM_SIDE}",
