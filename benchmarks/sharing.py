@@ -138,6 +138,12 @@ def bench_sharing(steps: int, rounds: int, marginal: int = 0) -> list[dict]:
         if longer[k]:
             extra = min(r["wall_s"] for r in longer[k]) - best["wall_s"]
             extra_cpu = min(r["cpu_s"] for r in longer[k]) - min(r["cpu_s"] for r in runs[k])
+            if extra <= 0 or extra_cpu <= 0:  # the host's noise swallowed the extra steps
+                raise SystemExit(
+                    f"--marginal: {k} forager(s) took no longer for {marginal:,} steps than for "
+                    f"{steps:,} (best {extra:+.3f} s wall, {extra_cpu:+.3f} s CPU); use more "
+                    "steps between the two or more --rounds"
+                )
             margins = {
                 "marginal_steps": marginal,
                 "marginal_agent_steps_per_s": k * (marginal - steps) / extra,
@@ -491,6 +497,8 @@ def main() -> int:
     )
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
+    if args.marginal and args.marginal <= (min(args.steps, 2_000) if args.quick else args.steps):
+        parser.error(f"--marginal must exceed the run's steps; got {args.marginal:,}")
     set_batching(args.batching)
     if args.memory_child:
         with threadpool_limits(limits=1):
@@ -510,7 +518,7 @@ def main() -> int:
                 f"throughput: {steps:,} env steps per run, {N_ROOMS} rooms, best of {rounds}, "
                 f"batching {args.batching}"
             )
-            rows = bench_sharing(steps, rounds, 0 if args.quick else args.marginal)
+            rows = bench_sharing(steps, rounds, args.marginal)
         print()
         print(
             "| foragers | best wall s | best CPU s | agent-steps/s (wall) | agent-steps/s (CPU) "

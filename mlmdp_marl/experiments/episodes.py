@@ -289,9 +289,8 @@ def play_foragers(
                     first_goal[a] = step - joins
             if lib is not None:
                 lib.record(a, experience)
-            if feed:
-                for other in feed:
-                    other.record(a, experience)
+            for other in feed:
+                other.record(a, experience)
         for index, lib in enumerate(unique_libraries):
             lib.commit()
             if coverage[index] is None and lib.n_seen == n_states:
