@@ -92,6 +92,20 @@ class ForagingEnv(GridWorldEnv):
         self._agent_rewarded = [self._rewarded[goal] for goal in self._goal_of_agent]
         self._agent_goal_rooms = [0] * self.n_agents
         self._goals = [0] * self.n_agents
+        # With one goal (shared mode, or one forager) "is anybody paid" is one isdisjoint.
+        self._only_rewarded = self._rewarded[0] if n_goals == 1 else None
+        # Infos without building them per step: per forager one template info dict per room
+        # (the last one, index -1, for doors), and per state a reference to its room's
+        # template; a step returns copies. Templates change in place (_sync_infos) whenever
+        # the forager's goal room or goal count does.
+        room_ids = [*range(layout.n_rooms), -1]
+        self._info_templates = [
+            [{"room": room, "goal_room": 0, "goals": 0} for room in room_ids]
+            for _ in range(self.n_agents)
+        ]
+        self._info_rows = [
+            [templates[room] for room in self._room_of] for templates in self._info_templates
+        ]
 
     # ------------------------------------------------------------------ public view
     @property
@@ -116,23 +130,33 @@ class ForagingEnv(GridWorldEnv):
         n_rooms = self.layout.n_rooms
         for goal in range(len(self._goal_rooms)):
             self._place_goal(goal, int(self.np_random.integers(n_rooms)))
+        for index in range(self.n_agents):
+            self._sync_infos(index)
 
     def _apply_rules(
         self, agents: list[str], positions: list[int]
     ) -> tuple[dict[str, float], dict[str, dict[str, int]]]:
-        if any(map(set.__contains__, self._agent_rewarded, positions)):
+        only = self._only_rewarded
+        if only is not None:
+            paid = not only.isdisjoint(positions)
+        else:
+            paid = any(map(set.__contains__, self._agent_rewarded, positions))
+        if paid:
             rewards = dict(zip(agents, self._pay(positions), strict=True))
         else:
-            rewards = dict.fromkeys(agents, 0.0)
-        return rewards, self._infos(agents, positions)
+            rewards = self._no_rewards.copy()
+        # _infos inline (the hot path)
+        infos = {
+            agent: row[state].copy()
+            for agent, row, state in zip(agents, self._info_rows, positions, strict=False)
+        }
+        return rewards, infos
 
     def _infos(self, agents: list[str], positions: list[int]) -> dict[str, dict[str, int]]:
-        room_of = self._room_of
+        """``{"room", "goal_room", "goals"}`` per forager: fresh copies of its templates."""
         return {
-            agent: {"room": room_of[state], "goal_room": room, "goals": goals}
-            for agent, state, room, goals in zip(
-                agents, positions, self._agent_goal_rooms, self._goals, strict=True
-            )
+            agent: row[state].copy()
+            for agent, row, state in zip(agents, self._info_rows, positions, strict=True)
         }
 
     def _task_state(self, rows: np.ndarray) -> None:
@@ -154,7 +178,17 @@ class ForagingEnv(GridWorldEnv):
                 emptied[self._goal_of_agent[index]] = None
         for goal in emptied:  # agent index order; one redraw per goal
             self._redraw(goal)
+        for index, goal in enumerate(self._goal_of_agent):
+            if goal in emptied:
+                self._sync_infos(index)
         return [1.0 if hit else 0.0 for hit in paid]
+
+    def _sync_infos(self, index: int) -> None:
+        """Write forager ``index``'s goal room and goal count into its info templates."""
+        room, goals = self._agent_goal_rooms[index], self._goals[index]
+        for template in self._info_templates[index]:
+            template["goal_room"] = room
+            template["goals"] = goals
 
     def _redraw(self, goal: int) -> None:
         """Move ``goal`` to a room drawn uniformly among the others."""

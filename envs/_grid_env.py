@@ -8,10 +8,16 @@ A task subclass adds its rules through hooks: ``_start_task`` (at reset), ``_app
 ``state()``).
 
 Hot-path note: actions arrive and observations leave as per-agent dicts, so a step is
-O(n_agents) Python work anyway. Positions are a Python list moved through a Python copy of
-the move table (one dict per state, keyed by the valid actions, so the lookup also rejects
-values outside 0..4). Python lookups measured 2-3x faster than numpy fancy indexing (plus
-the ``tolist()`` the dicts need) for 1 and 16 foragers, and still faster at 256.
+O(n_agents) Python work anyway, and its cost is measured against a minimal env that only
+moves agents (``benchmarks/env_speed.py``). Positions are a Python list moved through a
+Python copy of the move table. Python lookups measured 2-3x faster than numpy fancy
+indexing (plus the ``tolist()`` the dicts need) for 1 and 16 foragers, and still faster at
+256. The valid path does no per-action type check: each row of the fast table is keyed by
+the ``id`` of the five int objects 0..4 (CPython's small ints, one object per value for
+the life of the process), so only those exact objects find a row entry; anything else (a
+bool, a float, a numpy integer, an int subclass, an unknown or missing agent) misses and
+goes to the checked path, which accepts or rejects it as :meth:`GridWorldEnv.check_action`
+says. A miss only costs time, never a wrong move.
 """
 
 from __future__ import annotations
@@ -82,6 +88,10 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
         self.render_mode = render_mode
         self.possible_agents = [f"{AGENT_PREFIX}{index}" for index in range(n_agents)]
         self._agent_index = {agent: index for index, agent in enumerate(self.possible_agents)}
+        # A live step always has every forager (they are all truncated together), so its
+        # constant per-agent dicts are copies of these (a copy is cheaper than fromkeys).
+        self._no_rewards = dict.fromkeys(self.possible_agents, 0.0)
+        self._all_false = dict.fromkeys(self.possible_agents, False)
         self._observation_spaces = {
             agent: _observation_space(layout, observation) for agent in self.possible_agents
         }
@@ -89,7 +99,8 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
         self.state_space = spaces.Box(
             0.0, 1.0, shape=(self._state_rows() * layout.n_states,), dtype=np.float32
         )
-        self._moves = [dict(enumerate(row)) for row in layout.move_table.tolist()]
+        self._moves = layout.move_table.tolist()
+        self._fast_moves = [dict(zip(_ACTION_IDS, row, strict=True)) for row in self._moves]
         self._room_of = layout.room_labels.tolist()
         self._observe = _observer(layout, observation)
         self._renderer = GridRenderer(layout) if render_mode is not None else None
@@ -141,35 +152,33 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
                 ``Discrete(5)``, an unknown agent, or a missing live agent. Nothing changes.
         """
         agents = self.agents
-        if not agents:
-            self._require_live_agents()
-        table = self._moves
-        # Fast path: every live agent has a plain int action in 0..4 and nothing else is
-        # there. Each row of the table is a dict keyed by the valid actions, so a missing
-        # agent, a value outside 0..4 or an unhashable value raises; bool, float and numpy
-        # values (which hash like ints) are caught by the type check.
+        table = self._fast_moves
+        # Fast path: every live agent has one of the int objects 0..4 and nothing else is
+        # there (rows are keyed by their ids, see the module docstring). Anything else,
+        # including no live agents at all, takes the checked path, which raises or accepts.
         try:
             positions = [
-                table[state][actions[a]] for a, state in zip(agents, self._positions, strict=True)
+                table[state][id(actions[a])]
+                for a, state in zip(agents, self._positions, strict=False)
             ]
-            plain = len(actions) == len(agents) != 0 and _INT_TYPE.issuperset(
-                map(type, actions.values())
-            )
+            plain = len(actions) == len(positions) != 0
         except (AttributeError, KeyError, TypeError):
             plain = False
         if not plain:
             moves = self._checked_actions(actions)
+            table = self._moves
             positions = [
                 table[state][move] for state, move in zip(self._positions, moves, strict=True)
             ]
         self._positions = positions
         self._cycle += 1
         rewards, infos = self._apply_rules(agents, positions)
-        observations = dict(zip(agents, map(self._observe, positions), strict=True))
-        truncated = self._cycle >= self.max_cycles
-        terminations = dict.fromkeys(agents, False)
-        truncations = dict.fromkeys(agents, truncated)
-        if truncated:
+        observations = dict(zip(agents, map(self._observe, positions), strict=False))
+        terminations = self._all_false.copy()
+        if self._cycle < self.max_cycles:
+            truncations = terminations.copy()
+        else:
+            truncations = dict.fromkeys(agents, True)
             self.agents = []
         if self.render_mode == "human":
             self.render()
@@ -250,7 +259,7 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
         self, agents: list[str], positions: list[int]
     ) -> tuple[dict[str, float], dict[str, dict[str, int]]]:
         """Rewards and infos of the step that just moved the foragers to ``positions``."""
-        return dict.fromkeys(agents, 0.0), self._infos(agents, positions)
+        return self._no_rewards.copy(), self._infos(agents, positions)
 
     def _infos(self, agents: list[str], positions: list[int]) -> dict[str, dict[str, int]]:
         raise NotImplementedError
@@ -360,7 +369,8 @@ def aec_factories(
 
 
 _MISSING = object()
-_INT_TYPE = frozenset({int})
+# The ids of the int objects 0..4, in action order: the keys of the fast move table's rows.
+_ACTION_IDS = tuple(map(id, range(N_ACTIONS)))
 
 
 def _observation_space(layout: GridLayout, observation: str) -> spaces.Space:

@@ -88,7 +88,7 @@ class CorridorEnv(GridWorldEnv):
         self, agents: list[str], positions: list[int]
     ) -> tuple[dict[str, float], dict[str, dict[str, int]]]:
         self._furthest = list(map(max, self._furthest, positions))
-        return dict.fromkeys(agents, 0.0), self._infos(agents, positions)
+        return self._no_rewards.copy(), self._infos(agents, positions)
 
     def _infos(self, agents: list[str], positions: list[int]) -> dict[str, dict[str, int]]:
         return {
