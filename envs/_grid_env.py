@@ -17,11 +17,13 @@ the ``id`` of the five int objects 0..4 (CPython's small ints, one object per va
 the life of the process), so only those exact objects find a row entry; anything else (a
 bool, a float, a numpy integer, an int subclass, an unknown or missing agent) misses and
 goes to the checked path, which accepts or rejects it as :meth:`GridWorldEnv.check_action`
-says. A miss only costs time, never a wrong move.
+says. A miss only costs time, never a wrong move (on other Pythons than CPython the fast
+table is empty and every step takes the checked path).
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
@@ -100,7 +102,9 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
             0.0, 1.0, shape=(self._state_rows() * layout.n_states,), dtype=np.float32
         )
         self._moves = layout.move_table.tolist()
-        self._fast_moves = [dict(zip(_ACTION_IDS, row, strict=True)) for row in self._moves]
+        self._fast_moves = [
+            dict(zip(_ACTION_IDS, row, strict=True)) if _ACTION_IDS else {} for row in self._moves
+        ]
         self._room_of = layout.room_labels.tolist()
         self._observe = _observer(layout, observation)
         self._renderer = GridRenderer(layout) if render_mode is not None else None
@@ -370,7 +374,9 @@ def aec_factories(
 
 _MISSING = object()
 # The ids of the int objects 0..4, in action order: the keys of the fast move table's rows.
-_ACTION_IDS = tuple(map(id, range(N_ACTIONS)))
+# CPython keeps one object per small int, so these ids name exactly those ints; elsewhere
+# the rows stay empty and every step takes the checked path.
+_ACTION_IDS = tuple(map(id, range(N_ACTIONS))) if sys.implementation.name == "cpython" else ()
 
 
 def _observation_space(layout: GridLayout, observation: str) -> spaces.Space:

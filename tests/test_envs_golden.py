@@ -135,3 +135,12 @@ def test_returned_dicts_are_fresh_and_mutating_them_changes_nothing(goal_mode):
             info["room"] = info["goals"] = "spoiled"
             info["extra"] = 1
         previous = got
+
+
+@pytest.mark.parametrize("name", ["rooms 4 independent", "small rooms 4 shared", "corridor 2"])
+def test_the_checked_path_alone_gives_the_same_trajectory(name):
+    """With an empty fast table (as on other Pythons) every step takes the checked path."""
+    make, digest = CASES[name]
+    env = make()
+    env.unwrapped._fast_moves = [{} for _ in env.unwrapped._fast_moves]
+    assert trajectory_digest(env) == digest
