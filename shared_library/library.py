@@ -10,17 +10,23 @@ Data flow of one step (ARCHITECTURE section 2)::
 
 Records are applied in sorted forager order, so results never depend on dict order. "Independent
 libraries" is the same class with one library per forager.
+
+The parts, one module each:
+
+- this module: members (:meth:`~SharedTaskLibrary.join`, roles), :meth:`~SharedTaskLibrary.record`,
+  :meth:`~SharedTaskLibrary.commit` (the update schedule) and views;
+- :mod:`shared_library.birth`: when a layer-0 subtask is born and how its factor column is seeded
+  (``OnlineConfig.birth_scope``, given rooms);
+- :mod:`shared_library.provenance`: who created and who used each subtask (analytics);
+- :mod:`shared_library.store`: checkpoints (:meth:`~SharedTaskLibrary.save`,
+  :meth:`~SharedTaskLibrary.load`);
+- :mod:`mlmdp_marl.view`: the :class:`LibraryView` record foragers read.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
-import json
 import os
-import tempfile
 from collections import deque
-from dataclasses import dataclass, field
 from math import isfinite as _isfinite
 
 import numpy as np
@@ -41,79 +47,13 @@ from mlmdp_marl.online import (
 )
 from mlmdp_marl.policies import column_normalised, row_normalised
 from mlmdp_marl.readonly import read_only
+from mlmdp_marl.view import LibraryView
+from shared_library import store
+from shared_library.birth import BirthRule, make_birth_rule
+from shared_library.provenance import Provenance
+from shared_library.store import SCHEMA_VERSION
 
 __all__ = ["Experience", "LibraryView", "SharedTaskLibrary", "SCHEMA_VERSION"]
-
-SCHEMA_VERSION = 2  # 2: the NMF memo (target digest, factor shape, stalled) per layer
-_MAGIC = b"MLMDPLIB"
-# File: magic (8 bytes) | SHA-256 of the rest (32) | header length (8) | JSON header | npz payload
-_REQUIRED_KEYS = frozenset(
-    {
-        "schema_version",
-        "config",
-        "n_states",
-        "passive_sha256",
-        "agents",
-        "n_modelled",
-        "subtask_counts",
-        "genesis_counter",
-        "creators",
-        "users",
-        "step",
-        "last_rebuild",
-        "last_nmf",
-        "nmf_wait",
-        "last_higher",
-        "version",
-        "factor_layers",
-        "model_layers",
-        "nmf_memo",
-    }
-)
-
-
-@dataclass(frozen=True, eq=False)
-class LibraryView:
-    """A read-only snapshot of the library, consistent for one step (the agent-facing interface).
-
-    Attributes:
-        version: increases whenever the model changes.
-        config: the OnlineConfig the library grows with.
-        layers: the layer models, base first.
-        factors: NMF factors of each layer that has subtasks (layer l's D has one row per layer-l
-            interior state and one column per layer-l subtask).
-        membership: row-normalised D per layer (soft subtask membership of each state).
-        occupancy: column-normalised D per layer (soft occupancy of each subtask).
-        access: raw access ``alpha D / max D`` per layer (E19), row form.
-        subtask_basis: Z_T of layer 0 (n_0, n_subtasks), for the mixture form; None otherwise.
-        local_index: global base state -> row of layer 0, -1 where not modelled.
-        neighbours, neighbour_probs, neighbour_actions: per base state, the passive support, its
-            probabilities and an action reaching each next state.
-        shared_counts: visits summed over foragers (read-only), for count scope "shared".
-    """
-
-    version: int
-    config: OnlineConfig
-    layers: tuple[LayerModel, ...]
-    factors: tuple[FactorPair, ...]
-    membership: tuple[np.ndarray, ...]
-    occupancy: tuple[np.ndarray, ...]
-    access: tuple[np.ndarray, ...]
-    subtask_basis: np.ndarray | None
-    local_index: np.ndarray
-    neighbours: tuple[np.ndarray, ...]
-    neighbour_probs: tuple[np.ndarray, ...]
-    neighbour_actions: tuple[np.ndarray, ...]
-    shared_counts: np.ndarray
-    n_states: int = field(default=0)
-    base_stamp: tuple = ()  # (step of the last rebuild of layer 0, states it modelled)
-
-    @property
-    def n_layers(self) -> int:
-        return len(self.layers)
-
-    def n_subtasks(self, layer: int) -> int:
-        return self.factors[layer].n_subtasks if layer < len(self.factors) else 0
 
 
 class SharedTaskLibrary:
@@ -143,69 +83,27 @@ class SharedTaskLibrary:
         agents: list[str] | tuple[str, ...] = (),
         subtask_rooms: object = None,
     ) -> None:
-        if not isinstance(passive_dynamics, (sp.sparray, sp.spmatrix)):
-            raise TypeError(
-                f"passive_dynamics must be a scipy sparse matrix; got "
-                f"{type(passive_dynamics).__name__}"
-            )
-        P = sp.csr_array(passive_dynamics, dtype=np.float64)
+        P = _checked_dynamics(passive_dynamics)
         n = P.shape[0]
-        if P.shape != (n, n):
-            raise ValueError(f"passive_dynamics must be square; got {P.shape}")
-        sums = np.asarray(P.sum(axis=1)).ravel()
-        if np.any(np.abs(sums - 1) > 1e-9) or np.any(P.data < 0):
-            raise ValueError("passive_dynamics rows must be distributions (non-negative, sum 1)")
-        moves = np.asarray(move_table)
-        if moves.ndim != 2 or moves.shape[0] != n or not np.issubdtype(moves.dtype, np.integer):
-            raise ValueError(
-                f"move_table must be an integer array of shape ({n}, n_actions); got "
-                f"{moves.dtype} {moves.shape}"
-            )
-        if moves.min() < 0 or moves.max() >= n:
-            raise ValueError(f"move_table entries must lie in [0, {n})")
+        moves = _checked_moves(move_table, n)
         config = OnlineConfig() if config is None else config
         if not isinstance(config, OnlineConfig):
             raise TypeError(f"config must be an OnlineConfig; got {type(config).__name__}")
-        if subtask_rooms is not None:
-            rooms = np.asarray(subtask_rooms)
-            if (
-                rooms.shape != (n,)
-                or not np.issubdtype(rooms.dtype, np.integer)
-                or (rooms.size and rooms.min() < 0)
-            ):
-                raise ValueError(
-                    f"subtask_rooms must be non-negative integer room labels of shape ({n},); "
-                    f"got {rooms.dtype} {rooms.shape}"
-                )
-            subtask_rooms = read_only(rooms.astype(np.int64))
-        self._rooms: np.ndarray | None = subtask_rooms
+        rooms = None if subtask_rooms is None else _checked_rooms(subtask_rooms, n)
+        neighbours, probs, actions = _neighbour_tables(P, moves)
+        self._rooms: np.ndarray | None = rooms
         self._passive = P
         self._moves = moves.astype(np.int64)
         self.config = config
         self.n_states = n
-        neighbours, probs, actions = [], [], []
-        for s in range(n):
-            a, b = P.indptr[s], P.indptr[s + 1]
-            targets = P.indices[a:b]
-            neighbours.append(read_only(targets.astype(np.int64)))
-            probs.append(read_only(P.data[a:b].copy()))
-            act = np.array(
-                [
-                    int(np.flatnonzero(moves[s] == t)[0]) if np.any(moves[s] == t) else -1
-                    for t in targets
-                ]
-            )
-            if np.any(act < 0):
-                raise ValueError(f"state {s}: a passive next state is reached by no action")
-            actions.append(read_only(act))
-        self._neighbours = tuple(neighbours)
-        self._neighbour_probs = tuple(probs)
-        self._neighbour_actions = tuple(actions)
+        self._neighbours = neighbours
+        self._neighbour_probs = probs
+        self._neighbour_actions = actions
         self._agents: list[str] = []
         self._map_only: set[str] = set()  # members whose records teach the map only
+        self._reset_state()
         for agent in agents:
             self.join(agent)
-        self._reset_state()
 
     # ----------------------------------------------------------------- construction
     @classmethod
@@ -218,42 +116,37 @@ class SharedTaskLibrary:
         )
 
     def _reset_state(self) -> None:
-        n_layers = self.config.n_layers
+        n_genesis = self.config.n_layers - 1  # layers that have subtasks
+        # the map: states in discovery order; the first _n_modelled of them are in layer 0
         self._seen: list[int] = []
         self._is_seen = bytearray(self.n_states)  # a bytearray: the cheapest per-step lookup
         self._n_modelled = 0
         self._shared_counts = np.zeros(self.n_states)
-        self._subtask_counts = [0] * (n_layers - 1)  # subtasks born at each layer
-        self._genesis_counter = [0] * (n_layers - 1)
-        self._creators: list[list[str]] = [[] for _ in range(n_layers - 1)]
-        # birth_scope "forager": each forager's layer-0 discoveries since its last subtask
-        # ("creator": its last k^0 discoveries), and each layer-0 subtask's birth block
-        self._forager_new: dict[str, list[int]] = {}
-        self._birth_states: list[list[int]] = []
-        self._block_found: list[tuple[int, str]] = []  # "creator_block": (state, forager)
-        self._visited: dict[str, bytearray] = {}  # "visits": the states each forager has visited
-        self._users: list[set[str]] = []  # per layer-0 subtask
-        self._room_order: list[int] = []  # given rooms (subtask_rooms): labels in birth order
-        self._room_born: set[int] = set()  # the same labels, for the per-state lookup
-        self._factors: list[FactorPair | None] = [None] * (n_layers - 1)
-        # per layer with factors: (target digest, factor shape, stalled) of its last refinement
-        self._nmf_memo: list[tuple[str, tuple[int, int], bool] | None] = [None] * (n_layers - 1)
-        # per global state, the layer-0 subtask of its largest D entry (-1: none or unmodelled)
-        self._main_subtask: list[int] | None = None
         self._buffer: deque[int] | None = (
             deque(maxlen=self.config.buffer_size) if self.config.buffer_size else None
         )
+        self._buffer_at_build: np.ndarray | None = None  # the buffer the layers were built on
+        # births: the layer-0 rule, and the "library" count of the layers above
+        self._birth: BirthRule = make_birth_rule(self.config, self.n_states, self._rooms)
+        self._subtask_counts = [0] * n_genesis  # subtasks born at each layer
+        self._higher_counter = [0] * max(0, n_genesis - 1)  # layer l >= 1: births towards k^l
+        self._provenance = Provenance(self.n_states, n_genesis)
+        # factors and their NMF memo: per layer with factors, (target digest, factor shape,
+        # stalled) of its last refinement
+        self._factors: list[FactorPair | None] = [None] * n_genesis
+        self._nmf_memo: list[tuple[str, tuple[int, int], bool] | None] = [None] * n_genesis
+        # the schedule (see commit)
         self._pending: dict[str, list[Experience]] = {}
         self._step = 0
         self._last_rebuild = -(10**9)
         self._last_nmf = 0
         self._nmf_wait = self.config.nmf_interval
         self._last_higher = 0
+        # the built model and its view
         self.version = 0
         self._view: LibraryView | None = None
         self._layers: tuple[LayerModel, ...] = ()
         self._local0: np.ndarray | None = None
-        self._buffer_at_build: np.ndarray | None = None
         self._subtask_basis = None
 
     def join(self, agent: str, *, map_only: bool = False) -> None:
@@ -273,7 +166,7 @@ class SharedTaskLibrary:
             raise TypeError(f"agent must be a non-empty string; got {agent!r}")
         if not isinstance(map_only, bool):
             raise ValueError(f"map_only must be a bool; got {map_only!r}")
-        if map_only and self.config.birth_scope != "visits" and agent not in self._agents:
+        if map_only and not self._birth.first_visits and agent not in self._agents:
             raise ValueError(
                 "a map-only member needs birth_scope='visits' (under the other scopes only "
                 "states new to the library make subtasks, so the states it teaches never "
@@ -343,20 +236,24 @@ class SharedTaskLibrary:
         """Subtasks born at ``layer`` so far."""
         return self._subtask_counts[layer] if layer < len(self._subtask_counts) else 0
 
+    # ----------------------------------------------------------------- provenance
     def subtask_creators(self, layer: int = 0) -> tuple[str, ...]:
         """The forager whose experience triggered each subtask's genesis, in birth order."""
-        return tuple(self._creators[layer])
+        return self._provenance.subtask_creators(layer)
 
     def main_subtasks(self) -> np.ndarray:
         """Per state, the layer-0 subtask of its largest membership (D) entry, shape
         (n_states,), int64; -1 where no subtask holds it (or the state is not modelled)."""
-        if self._main_subtask is None:
-            return read_only(np.full(self.n_states, -1, dtype=np.int64))
-        return read_only(np.array(self._main_subtask, dtype=np.int64))
+        return self._provenance.main_subtasks()
 
     def subtask_users(self) -> tuple[frozenset[str], ...]:
         """For each layer-0 subtask, the foragers that have been inside its region."""
-        return tuple(frozenset(u) for u in self._users)
+        return self._provenance.subtask_users()
+
+    @property
+    def _users(self) -> list[set[str]]:
+        """The users of each layer-0 subtask, live (:attr:`Provenance.users`; for tests)."""
+        return self._provenance.users
 
     # ----------------------------------------------------------------- writes
     def record(self, agent: str, experience: Experience | None) -> None:
@@ -404,59 +301,136 @@ class SharedTaskLibrary:
         self._pending.setdefault(agent, []).append(record)
 
     def commit(self) -> int:
-        """Apply queued records in sorted forager order, grow and refresh; return the version."""
-        pending, self._pending = self._pending, {}
-        changed = False
-        is_seen = self._is_seen
-        visits = self.config.birth_scope == "visits"
-        for agent in sorted(pending):
-            if agent in self._map_only:
-                for experience in pending[agent]:
-                    changed |= self._learn_map(experience)
-                continue
-            for experience in pending[agent]:
-                if visits:
-                    self._first_visits(agent, experience)
-                state, state_next, _ = experience  # ints (record queues them so)
-                if is_seen[state] and is_seen[state_next]:
-                    self._count_visit(agent, state_next)  # nothing new: no genesis
-                else:
-                    changed |= self._apply(agent, experience)  # a state seen for the first time
+        """Apply the queued records in sorted forager order, then run at most one model
+        update; return the version (one more than before if anything changed).
+
+        The updates, checked in this order; the first one due runs:
+
+        ================ ============================================= =========================
+        update           runs when                                     does
+        ================ ============================================= =========================
+        _rebuild         seen states wait to be modelled (waiting > 0  the base layer over every
+                         and waiting >= refresh_growth * modelled)     seen state; factors grown
+                         and refresh_interval steps have passed        to the subtasks born; the
+                         since the last rebuild                        layers above rebuilt
+        _grow_factors    first-visit births only ("visits"): the       factors grown to the
+                         rebuild is due, no state waits and subtasks   subtasks born; the layers
+                         were born (on modelled states) since the      above rebuilt; restarts
+                         factors last grew                             the rebuild timer
+        _refine          nmf_wait steps since the last refinement      KL-NMF updates of every
+                         (doubles up to nmf_interval_max after each;   layer's factors; the
+                         a birth resets it to nmf_interval)            layers above rebuilt if
+                                                                       any changed
+        _rebuild_higher  a buffer (buffer_size) and higher_interval    the layers above the base
+                         steps since the last build of the layers      rebuilt on the current
+                         above                                         buffer
+        ================ ============================================= =========================
+
+        With a single forager a first-visit birth always comes with a new state (which waits
+        until the rebuild), so ``_grow_factors`` never runs and "visits" is "library".
+        """
+        changed = self._apply_pending()
         self._step += 1
-        cfg = self.config
-        waiting = len(self._seen) - self._n_modelled
-        due = self._step - self._last_rebuild >= cfg.refresh_interval
-        if waiting > 0 and waiting >= cfg.refresh_growth * self._n_modelled and due:
-            self._rebuild()
-            changed = True
-        elif visits and due and waiting == 0 and self._layers and self._unbuilt_subtasks():
-            # "visits": subtasks born on states the model already has (every seen state is
-            # modelled: waiting == 0), so the factors grow without a base rebuild. With one
-            # forager a birth always comes with a new state (waiting > 0 until the rebuild), so
-            # this never runs and the run is the "library" rule's. It shares the rebuild timer:
-            # at most one build per refresh interval.
-            self._last_rebuild = self._step
-            self._build_higher(list(self._layers[:1]))
-            changed = True
-        elif self._layers and self._step - self._last_nmf >= self._nmf_wait:
-            changed |= self._refine()
-        elif (
-            self._buffer is not None
-            and self._layers
-            and (self._step - self._last_higher >= cfg.higher_interval)
-        ):
-            self._build_higher(list(self._layers[:1]))
-            changed = True
+        update = self._due_update()
+        if update is not None:
+            changed |= update()
         if changed:
             self.version += 1
         return self.version
 
-    def _apply(self, agent: str, experience: Experience) -> bool:
-        # "visits": genesis comes from _first_visits, not from the library's discoveries
-        genesis = agent if self.config.birth_scope != "visits" else None
-        changed = self._learn_map(experience, genesis)
-        self._count_visit(agent, int(experience.state_next))
+    def _due_update(self):
+        """The update :meth:`commit` runs now (a bound method returning "changed"), or None."""
+        cfg = self.config
+        waiting = len(self._seen) - self._n_modelled
+        due = self._step - self._last_rebuild >= cfg.refresh_interval
+        if waiting > 0 and waiting >= cfg.refresh_growth * self._n_modelled and due:
+            return self._rebuild
+        if (
+            self._birth.first_visits
+            and due
+            and waiting == 0
+            and self._layers
+            and self._unbuilt_subtasks()
+        ):
+            return self._grow_factors
+        if self._layers and self._step - self._last_nmf >= self._nmf_wait:
+            return self._refine
+        if (
+            self._buffer is not None
+            and self._layers
+            and self._step - self._last_higher >= cfg.higher_interval
+        ):
+            return self._rebuild_higher
+        return None
+
+    # ----------------------------------------------------------------- records
+    def _apply_pending(self) -> bool:
+        """Apply and clear the queued records, in sorted forager order; True if the map grew.
+
+        Per record of a full member: its first visits (first-visit rules), then the states new
+        to the library join the map (discoveries under the other rules), then the visit of
+        ``state_next`` is counted. A map-only member's records only teach the map.
+        """
+        pending, self._pending = self._pending, {}
+        changed = False
+        is_seen = self._is_seen
+        visit = self._birth.visit if self._birth.first_visits else None
+        for agent in sorted(pending):
+            if agent in self._map_only:
+                for experience in pending[agent]:
+                    changed |= self._learn_map(experience, None)
+                continue
+            finder = agent if visit is None else None  # whose discoveries new states are
+            for experience in pending[agent]:
+                state, state_next, _ = experience  # ints (record queues them so)
+                if visit is not None:
+                    for found in visit(agent, state, state_next):
+                        self._discover(agent, found)
+                if not (is_seen[state] and is_seen[state_next]):
+                    changed |= self._learn_map(experience, finder)
+                self._count_visit(agent, state_next)
         return changed
+
+    def _learn_map(self, experience: Experience, finder: str | None) -> bool:
+        """The states of a record that are new to the library join the map (True if any);
+        each is a discovery of ``finder`` (None: of nobody, as for a map-only member's record
+        or under a first-visit rule)."""
+        changed = False
+        for state in (experience.state, experience.state_next):
+            state = int(state)
+            if not self._is_seen[state]:
+                self._is_seen[state] = 1
+                self._seen.append(state)
+                if finder is not None:
+                    self._discover(finder, state)
+                changed = True
+        return changed
+
+    def _count_visit(self, agent: str, target: int) -> None:
+        """One visit of ``target`` by ``agent``: shared counts, the buffer, subtask users."""
+        self._shared_counts[target] += 1.0
+        if self._buffer is not None:
+            self._buffer.append(target)
+        self._provenance.visit(agent, target)
+
+    # ----------------------------------------------------------------- births
+    def _discover(self, agent: str, state: int) -> None:
+        """``agent`` discovered ``state`` (the birth rule says whether a subtask is born)."""
+        if self._subtask_counts and self._birth.discover(agent, state):
+            self._born(0, agent)
+
+    def _born(self, layer: int, agent: str) -> None:
+        """A subtask of ``layer`` was born from ``agent``'s experience; above layer 0 a subtask
+        is born every k^l births of the layer below (the paper's genesis rule)."""
+        self._subtask_counts[layer] += 1
+        self._provenance.born(layer, agent)
+        self._nmf_wait = self.config.nmf_interval
+        above = layer + 1
+        if above < len(self._subtask_counts):
+            self._higher_counter[layer] += 1
+            if self._higher_counter[layer] >= self.config.genesis_factors[above]:
+                self._higher_counter[layer] = 0
+                self._born(above, agent)
 
     def _unbuilt_subtasks(self) -> bool:
         """True if layer-0 subtasks were born since the factors were last grown."""
@@ -464,106 +438,26 @@ class SharedTaskLibrary:
         built = factors.n_subtasks if factors is not None else 0
         return bool(self._subtask_counts) and self._subtask_counts[0] > built
 
-    def _learn_map(self, experience: Experience, genesis: str | None = None) -> bool:
-        """The states of a record that are new to the library join the map (True if any);
-        each counts towards the genesis of ``genesis``'s subtasks (None: no genesis, as for
-        a map-only member's record)."""
-        changed = False
-        for state in (experience.state, experience.state_next):
-            state = int(state)
-            if not self._is_seen[state]:
-                self._is_seen[state] = 1
-                self._seen.append(state)
-                if genesis is not None:
-                    self._count_new(0, genesis, state)
-                changed = True
-        return changed
-
-    def _first_visits(self, agent: str, experience: Experience) -> None:
-        """birth_scope "visits": every state ``agent`` visits for the first time counts
-        towards its next subtask (F.2 per forager), known to the library or not."""
-        visited = self._visited.get(agent)
-        if visited is None:
-            visited = self._visited[agent] = bytearray(self.n_states)
-        for state in (experience.state, experience.state_next):
-            state = int(state)
-            if not visited[state]:
-                visited[state] = 1
-                self._count_new(0, agent, state)
-
-    def _count_visit(self, agent: str, target: int) -> None:
-        """One visit of ``target`` by ``agent``: shared counts, the buffer, subtask users."""
-        self._shared_counts[target] += 1.0
-        if self._buffer is not None:
-            self._buffer.append(target)
-        main = self._main_subtask
-        if main is not None:
-            subtask = main[target]
-            if subtask >= 0:
-                self._users[subtask].add(agent)
-
-    def _count_new(self, layer: int, agent: str, state: int | None = None) -> None:
-        """A state was added to ``layer``: subtask genesis every k^l new states (F.2).
-
-        With ``subtask_rooms``, a layer-0 subtask is born instead when a state of a room not
-        seen before is seen (the NMF-versus-given-rooms ablation).
-        """
-        if layer >= len(self._genesis_counter):
-            return
-        if layer == 0 and self._rooms is not None:
-            label = int(self._rooms[state])
-            if label in self._room_born:
-                return
-            self._room_born.add(label)
-            self._room_order.append(label)
-            born = True
-        elif layer == 0 and self.config.birth_scope in ("forager", "visits"):
-            found = self._forager_new.setdefault(agent, [])
-            found.append(int(state))
-            born = len(found) >= self.config.genesis_factors[0]
-            if born:
-                self._birth_states.append(found)
-                self._forager_new[agent] = []
-        elif layer == 0 and self.config.birth_scope == "creator_block":
-            self._block_found.append((int(state), agent))
-            self._genesis_counter[0] += 1
-            born = self._genesis_counter[0] >= self.config.genesis_factors[0]
-            if born:
-                self._birth_states.append([s for s, a in self._block_found if a == agent])
-                self._block_found = []
-        elif layer == 0 and self.config.birth_scope == "creator":
-            recent = self._forager_new.setdefault(agent, [])
-            recent.append(int(state))
-            del recent[: -self.config.genesis_factors[0]]
-            self._genesis_counter[0] += 1
-            born = self._genesis_counter[0] >= self.config.genesis_factors[0]
-            if born:
-                self._birth_states.append(list(recent))
-        else:
-            self._genesis_counter[layer] += 1
-            born = self._genesis_counter[layer] >= self.config.genesis_factors[layer]
-        if born:
-            self._genesis_counter[layer] = 0
-            self._subtask_counts[layer] += 1
-            self._creators[layer].append(agent)
-            self._nmf_wait = self.config.nmf_interval
-            if layer == 0:
-                self._users.append({agent})
-            self._count_new(layer + 1, agent)
-
-    def _rebuild(self) -> None:
+    # ----------------------------------------------------------------- updates
+    def _rebuild(self) -> bool:
+        """The base layer over every seen state, then the factors and the layers above."""
         self._n_modelled = len(self._seen)
         base = build_base_layer(self._passive, np.array(self._seen, dtype=np.int64), self.config)
         self._last_rebuild = self._step
         self._build_higher([base])
+        return True
 
-    def _room_factors(self, model: LayerModel) -> FactorPair:
-        """Layer-0 factors of given rooms: D = room membership of the modelled states, W = D^T."""
-        column = np.full(int(self._rooms.max()) + 1, -1, dtype=np.int64)
-        column[np.array(self._room_order, dtype=np.int64)] = np.arange(len(self._room_order))
-        D = np.zeros((model.n_interior, len(self._room_order)))
-        D[np.arange(model.n_interior), column[self._rooms[model.states]]] = 1.0
-        return FactorPair(D, D.T.copy())
+    def _grow_factors(self) -> bool:
+        """The factors grown to the subtasks born on modelled states, the layers above rebuilt
+        (shares the rebuild timer: at most one build per refresh interval)."""
+        self._last_rebuild = self._step
+        self._build_higher(list(self._layers[:1]))
+        return True
+
+    def _rebuild_higher(self) -> bool:
+        """The layers above the base rebuilt (on the current higher-layer buffer)."""
+        self._build_higher(list(self._layers[:1]))
+        return True
 
     def _refine(self) -> bool:
         """KL updates of every layer's factors on its sparse copy basis; True if any changed.
@@ -579,7 +473,7 @@ class SharedTaskLibrary:
             factors = self._factors[layer] if layer < len(self._factors) else None
             if factors is None or not factors.n_subtasks:
                 continue
-            if layer == 0 and self._rooms is not None:
+            if layer == 0 and not self._birth.refined:
                 continue  # given rooms are not refined
             target = copy_basis_target(model, cfg.nmf_threshold)
             shape = tuple(int(x) for x in factors.subtask_factor.shape)
@@ -623,26 +517,7 @@ class SharedTaskLibrary:
                 n_sub = factors.n_subtasks
             else:
                 n_sub = self._subtask_counts[layer]
-                if layer == 0 and self._rooms is not None:
-                    factors = self._room_factors(model)
-                elif layer == 0 and cfg.birth_scope != "library":
-                    local = np.full(self.n_states, -1, dtype=np.int64)
-                    local[model.states] = np.arange(model.n_interior)
-                    factors = grow_factors(
-                        self._factors[layer],
-                        model.n_interior,
-                        n_sub,
-                        boost=cfg.birth_boost,
-                        birth_rows=[local[block] for block in self._birth_states],
-                    )
-                else:
-                    factors = grow_factors(
-                        self._factors[layer],
-                        model.n_interior,
-                        n_sub,
-                        birth_block=cfg.genesis_factors[layer],
-                        boost=cfg.birth_boost,
-                    )
+                factors = self._grown(layer, model, n_sub)
                 self._factors[layer] = factors
                 if n_sub < 1:
                     break
@@ -661,16 +536,22 @@ class SharedTaskLibrary:
         self._set_local_index()
         self._last_higher = self._step
         base_factors = self._factors[0]
-        self._main_subtask = None
-        if base_factors is not None and base_factors.n_subtasks:
-            D = base_factors.subtask_factor
-            local = np.argmax(D, axis=1)
-            local[~(D.max(axis=1) > 0)] = -1
-            main = np.full(self.n_states, -1, dtype=np.int64)
-            main[self._layers[0].states] = local
-            self._main_subtask = main.tolist()
+        self._provenance.set_main(self._layers[0], base_factors)
         if cfg.hierarchy == "mixture" and base_factors is not None and base_factors.n_subtasks:
             self._subtask_basis = read_only(subtask_basis(self._layers[0], base_factors, cfg))
+
+    def _grown(self, layer: int, model: LayerModel, n_subtasks: int) -> FactorPair:
+        """Layer ``layer``'s factors grown to ``model`` and ``n_subtasks`` subtasks: by the
+        birth rule at layer 0, on birth blocks of k^l consecutive rows above."""
+        if layer == 0:
+            return self._birth.grow(self._factors[0], model, n_subtasks)
+        return grow_factors(
+            self._factors[layer],
+            model.n_interior,
+            n_subtasks,
+            birth_block=self.config.genesis_factors[layer],
+            boost=self.config.birth_boost,
+        )
 
     def _buffer_local(self, model: LayerModel, buffer: np.ndarray) -> np.ndarray:
         local = np.full(self.n_states, -1, dtype=np.int64)
@@ -685,265 +566,114 @@ class SharedTaskLibrary:
         self._local0 = read_only(local)
 
     # ----------------------------------------------------------------- persistence
-    def _state_arrays(self) -> dict[str, np.ndarray]:
-        arrays = {
-            "seen": np.array(self._seen, dtype=np.int64),
-            "shared_counts": self._shared_counts,
-            "buffer": np.fromiter(self._buffer or (), dtype=np.int64),
-            "buffer_at_build": (
-                self._buffer_at_build
-                if self._buffer_at_build is not None
-                else np.zeros(0, dtype=np.int64)
-            ),
-        }
-        for layer, factors in enumerate(self._factors):
-            if factors is not None:
-                arrays[f"D{layer}"] = factors.subtask_factor
-                arrays[f"W{layer}"] = factors.mixing_factor
-        return arrays
-
-    def _header(self) -> dict:
-        return {
-            "schema_version": SCHEMA_VERSION,
-            "config": self.config.to_dict(),
-            "n_states": self.n_states,
-            "passive_sha256": _sha256_csr(self._passive),
-            "agents": list(self._agents),
-            "n_modelled": self._n_modelled,
-            "subtask_counts": list(self._subtask_counts),
-            "genesis_counter": list(self._genesis_counter),
-            "creators": self._creators,
-            "users": [sorted(u) for u in self._users],
-            "step": self._step,
-            "last_rebuild": self._last_rebuild,
-            "last_nmf": self._last_nmf,
-            "nmf_wait": self._nmf_wait,
-            "last_higher": self._last_higher,
-            "version": self.version,
-            "factor_layers": [i for i, f in enumerate(self._factors) if f is not None],
-            "model_layers": len(self._layers),
-            "has_buffer_at_build": self._buffer_at_build is not None,
-            "subtask_rooms_sha256": _sha256_array(self._rooms),
-            "room_order": list(self._room_order),
-            "forager_new": {agent: list(found) for agent, found in self._forager_new.items()},
-            "birth_states": [list(block) for block in self._birth_states],
-            "block_found": [[state, agent] for state, agent in self._block_found],
-            "map_only": sorted(self._map_only),
-            "visited": {
-                agent: np.flatnonzero(np.frombuffer(seen, dtype=np.uint8)).tolist()
-                for agent, seen in self._visited.items()
-            },
-            "nmf_memo": [
-                None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
-                for m in self._nmf_memo
-            ],
-        }
-
     def save(self, path: str | os.PathLike) -> None:
         """Write the library atomically (temporary file in the same folder, fsync, rename).
 
         The file holds a magic tag, a SHA-256 of everything after it, a JSON header (schema
-        version, config, counters) and an ``.npz`` payload. Pending records must be committed
-        first.
+        version, config, counters) and an ``.npz`` payload with the learning state and the
+        environment (passive dynamics, move table): :mod:`shared_library.store`. Pending
+        records must be committed first.
         """
-        if self._pending:
-            raise ValueError("commit() the pending records before save()")
-        buffer = io.BytesIO()
-        np.savez(buffer, **self._state_arrays())
-        payload = buffer.getvalue()
-        header_bytes = json.dumps(self._header(), sort_keys=True).encode()
-        body = len(header_bytes).to_bytes(8, "little") + header_bytes + payload
-        blob = _MAGIC + hashlib.sha256(body).digest() + body
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(prefix=".library-", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                handle.write(blob)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        dir_fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        store.save(self, path)
 
     @classmethod
     def load(
         cls,
         path: str | os.PathLike,
-        passive_dynamics: object,
-        move_table: object,
+        passive_dynamics: object = None,
+        move_table: object = None,
         config: OnlineConfig | None = None,
         *,
         subtask_rooms: object = None,
     ) -> SharedTaskLibrary:
-        """Read a library written by :meth:`save` for the same environment.
+        """Read a library written by :meth:`save`.
 
-        ``subtask_rooms``: the room labels the library was built with, if any (checked).
+        A file of the current schema holds its environment, so ``load(path)`` alone works;
+        ``passive_dynamics`` and ``move_table``, if given, are checked against the stored ones.
+        A schema-2 file (older) needs them: pass the dynamics and move table it was grown on.
+        ``config``, if given, must equal the saved one. ``subtask_rooms``: the room labels the
+        library was built with, if any (checked; they are not stored).
 
         Raises:
-            ValueError: a truncated, corrupted or foreign file, another schema version, another
-                environment's dynamics, or a ``config`` that differs from the saved one. Nothing
+            ValueError: a truncated, corrupted or foreign file, an unsupported schema version,
+                a schema-2 file without ``passive_dynamics`` and ``move_table``, another
+                environment's dynamics or move table (the message names which), other
+                ``subtask_rooms``, or a ``config`` that differs from the saved one. Nothing
                 half-built is ever returned.
         """
-        with open(path, "rb") as handle:
-            blob = handle.read()
-        name = repr(os.fspath(path))
-        digest_end = len(_MAGIC) + 32
-        if len(blob) < digest_end + 8 or not blob.startswith(_MAGIC):
-            raise ValueError(f"{name} is not a mlmdp-marl library file")
-        body = blob[digest_end:]
-        if hashlib.sha256(body).digest() != blob[len(_MAGIC) : digest_end]:
-            raise ValueError(f"{name} is truncated or corrupted (checksum mismatch)")
-        size = int.from_bytes(body[:8], "little")
-        if 8 + size > len(body):
-            raise ValueError(f"{name} is truncated (header incomplete)")
-        try:
-            header = json.loads(body[8 : 8 + size])
-        except (UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise ValueError(f"{name} has a corrupted header") from error
-        if not isinstance(header, dict) or not _REQUIRED_KEYS <= set(header):
-            raise ValueError(f"{name} has a malformed header (not a library header)")
-        if header.get("schema_version") != SCHEMA_VERSION:
-            raise ValueError(
-                f"library schema version {header.get('schema_version')!r} is not supported "
-                f"(expected {SCHEMA_VERSION})"
-            )
-        payload = body[8 + size :]
-        try:
-            saved_config = OnlineConfig.from_dict(header["config"])
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"{name} holds an invalid config: {error}") from error
-        if config is not None and config != saved_config:
-            raise ValueError(
-                f"config does not match the saved library: saved {saved_config}, given {config}"
-            )
-        library = cls(
-            passive_dynamics,
-            move_table,
-            saved_config,
-            agents=header["agents"],
-            subtask_rooms=subtask_rooms,
+        return store.load(
+            cls, path, passive_dynamics, move_table, config, subtask_rooms=subtask_rooms
         )
-        if _sha256_csr(library._passive) != header["passive_sha256"]:
-            raise ValueError("the saved library was grown on another environment's dynamics")
-        if header.get("subtask_rooms_sha256") != _sha256_array(library._rooms):
-            raise ValueError(
-                "subtask_rooms do not match the saved library's (given rooms or their absence)"
-            )
-        try:
-            arrays = np.load(io.BytesIO(payload), allow_pickle=False)
-            library._restore(header, arrays)
-        except (KeyError, TypeError, AttributeError, IndexError, OSError) as error:
-            raise ValueError(f"{name} has a malformed library payload: {error!r}") from error
-        return library
-
-    def _restore(self, header: dict, arrays) -> None:
-        seen = arrays["seen"]
-        self._seen = [int(s) for s in seen]
-        for state in self._seen:
-            self._is_seen[state] = 1
-        self._shared_counts = np.array(arrays["shared_counts"], dtype=np.float64)
-        if self._buffer is not None:
-            self._buffer.extend(int(s) for s in arrays["buffer"])
-            if header.get("has_buffer_at_build"):
-                self._buffer_at_build = np.array(arrays["buffer_at_build"], dtype=np.int64)
-        self._subtask_counts = list(header["subtask_counts"])
-        self._genesis_counter = list(header["genesis_counter"])
-        self._creators = [list(c) for c in header["creators"]]
-        self._users = [set(u) for u in header["users"]]
-        self._room_order = [int(label) for label in header.get("room_order", [])]
-        self._room_born = set(self._room_order)
-        self._forager_new = {
-            str(agent): [int(x) for x in found]
-            for agent, found in header.get("forager_new", {}).items()
-        }
-        self._birth_states = [[int(x) for x in block] for block in header.get("birth_states", [])]
-        self._block_found = [(int(x), str(a)) for x, a in header.get("block_found", [])]
-        map_only = header.get("map_only", [])
-        visited = header.get("visited", {})
-        if (
-            not isinstance(map_only, list)
-            or not set(map_only) <= set(self._agents)
-            or not isinstance(visited, dict)
-            or not set(visited) <= set(self._agents) - set(map_only)
-            or any(
-                not isinstance(states, list)
-                or not all(type(x) is int and 0 <= x < self.n_states for x in states)
-                for states in visited.values()
-            )
-        ):
-            raise TypeError("map_only / visited do not match the library's members and states")
-        self._map_only = set(map_only)
-        self._visited = {}
-        for agent, states in visited.items():
-            seen = self._visited[agent] = bytearray(self.n_states)
-            for state in states:
-                seen[state] = 1
-        for layer in header["factor_layers"]:
-            self._factors[layer] = FactorPair(
-                np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])
-            )
-        self._nmf_memo = _parse_nmf_memo(header["nmf_memo"], len(self._nmf_memo))
-        self._step = header["step"]
-        self._last_rebuild = header["last_rebuild"]
-        self._last_nmf = header["last_nmf"]
-        self._nmf_wait = header["nmf_wait"]
-        self._n_modelled = header["n_modelled"]
-        if self._n_modelled:
-            base = build_base_layer(
-                self._passive,
-                np.array(self._seen[: self._n_modelled], dtype=np.int64),
-                self.config,
-            )
-            self._build_higher([base], saved_layers=header["model_layers"])
-        self._last_higher = header["last_higher"]
-        self.version = header["version"]
 
     def __repr__(self) -> str:
         layers = [(m.n_interior, self.n_subtasks(i)) for i, m in enumerate(self._layers)]
         return f"SharedTaskLibrary(version={self.version}, seen={self.n_seen}, layers={layers})"
 
 
-def _parse_nmf_memo(memo: object, n_layers: int) -> list:
-    """The saved NMF memo: per layer None or (target digest, factor shape, stalled)."""
-    if not isinstance(memo, list) or len(memo) != n_layers:
-        raise TypeError(f"nmf_memo must be a list of {n_layers} entries; got {memo!r}")
-    parsed = []
-    for entry in memo:
-        if entry is None:
-            parsed.append(None)
-            continue
-        if not isinstance(entry, dict) or set(entry) != {"digest", "shape", "stalled"}:
-            raise TypeError(f"malformed nmf_memo entry {entry!r}")
-        digest, shape, stalled = entry["digest"], entry["shape"], entry["stalled"]
-        if (
-            not isinstance(digest, str)
-            or len(digest) != 64
-            or not isinstance(shape, list)
-            or len(shape) != 2
-            or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in shape)
-            or not isinstance(stalled, bool)
-        ):
-            raise TypeError(f"malformed nmf_memo entry {entry!r}")
-        parsed.append((digest, (shape[0], shape[1]), stalled))
-    return parsed
+# ----------------------------------------------------------------------------- checks
+def _checked_dynamics(passive_dynamics: object) -> sp.csr_array:
+    """``passive_dynamics`` as a float64 CSR array with distribution rows."""
+    if not isinstance(passive_dynamics, (sp.sparray, sp.spmatrix)):
+        raise TypeError(
+            f"passive_dynamics must be a scipy sparse matrix; got {type(passive_dynamics).__name__}"
+        )
+    P = sp.csr_array(passive_dynamics, dtype=np.float64)
+    n = P.shape[0]
+    if P.shape != (n, n):
+        raise ValueError(f"passive_dynamics must be square; got {P.shape}")
+    sums = np.asarray(P.sum(axis=1)).ravel()
+    if np.any(np.abs(sums - 1) > 1e-9) or np.any(P.data < 0):
+        raise ValueError("passive_dynamics rows must be distributions (non-negative, sum 1)")
+    return P
 
 
-def _sha256_array(values: np.ndarray | None) -> str | None:
-    if values is None:
-        return None
-    return hashlib.sha256(np.ascontiguousarray(values, dtype=np.int64).tobytes()).hexdigest()
+def _checked_moves(move_table: object, n: int) -> np.ndarray:
+    """``move_table`` as an integer array (n, n_actions) of states."""
+    moves = np.asarray(move_table)
+    if moves.ndim != 2 or moves.shape[0] != n or not np.issubdtype(moves.dtype, np.integer):
+        raise ValueError(
+            f"move_table must be an integer array of shape ({n}, n_actions); got "
+            f"{moves.dtype} {moves.shape}"
+        )
+    if moves.min() < 0 or moves.max() >= n:
+        raise ValueError(f"move_table entries must lie in [0, {n})")
+    return moves
 
 
-def _sha256_csr(matrix: sp.csr_array) -> str:
-    digest = hashlib.sha256()
-    for part in (matrix.indptr, matrix.indices, matrix.data):
-        digest.update(np.ascontiguousarray(part).tobytes())
-    return digest.hexdigest()
+def _checked_rooms(subtask_rooms: object, n: int) -> np.ndarray:
+    """``subtask_rooms`` as read-only int64 labels >= 0, shape (n,)."""
+    rooms = np.asarray(subtask_rooms)
+    if (
+        rooms.shape != (n,)
+        or not np.issubdtype(rooms.dtype, np.integer)
+        or (rooms.size and rooms.min() < 0)
+    ):
+        raise ValueError(
+            f"subtask_rooms must be non-negative integer room labels of shape ({n},); "
+            f"got {rooms.dtype} {rooms.shape}"
+        )
+    return read_only(rooms.astype(np.int64))
+
+
+def _neighbour_tables(P: sp.csr_array, moves: np.ndarray) -> tuple[tuple, tuple, tuple]:
+    """Per state: its passive next states, their probabilities and an action reaching each.
+
+    Raises:
+        ValueError: a passive next state that no action reaches.
+    """
+    neighbours, probs, actions = [], [], []
+    for s in range(P.shape[0]):
+        a, b = P.indptr[s], P.indptr[s + 1]
+        targets = P.indices[a:b]
+        neighbours.append(read_only(targets.astype(np.int64)))
+        probs.append(read_only(P.data[a:b].copy()))
+        act = np.array(
+            [
+                int(np.flatnonzero(moves[s] == t)[0]) if np.any(moves[s] == t) else -1
+                for t in targets
+            ]
+        )
+        if np.any(act < 0):
+            raise ValueError(f"state {s}: a passive next state is reached by no action")
+        actions.append(read_only(act))
+    return tuple(neighbours), tuple(probs), tuple(actions)

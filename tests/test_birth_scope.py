@@ -76,7 +76,7 @@ def test_creator_scope_keeps_the_library_births_and_seeds_on_the_creator():
     assert library.n_subtasks(0) == 4
     assert library.subtask_creators(0) == ("b", "b", "b", "b")
     blocks = [right[:3]] + [right[3 * (j - 1) : 3 * (j - 1) + 6] for j in (1, 2, 3)]
-    assert library._birth_states == blocks  # b's last (up to) 6 discoveries at each birth
+    assert library._birth.birth_states == blocks  # b's last (up to) 6 discoveries at each birth
     states = np.asarray(library.view().layers[0].states)
     column = library.view().factors[0].subtask_factor[:, 0]
     assert set(states[column == column.max()].tolist()) == set(right[:3])  # seeded there
@@ -87,7 +87,7 @@ def test_creator_block_scope_seeds_on_the_creators_share_of_the_block():
     library, left, right = _two_explorers(config)
     # blocks (L0 L1 R0 R1 L2 R2) (L3 R3 L4 R4 L5 R5) ...: each completed by b, b's share seeded
     assert library.subtask_creators(0) == ("b", "b", "b", "b")
-    assert library._birth_states == [right[:3], right[3:6], right[6:9], right[9:12]]
+    assert library._birth.birth_states == [right[:3], right[3:6], right[6:9], right[9:12]]
 
 
 def test_library_scope_interleaves_the_foragers_discoveries():

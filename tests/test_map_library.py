@@ -100,7 +100,7 @@ def test_map_only_records_teach_states_and_nothing_else():
     assert library.n_seen == 12
     assert library.n_subtasks(0) == 3  # 12 first visits / k^0 = 4
     assert library.subtask_creators(0) == ("a", "a", "a")
-    assert library._birth_states == [path[0:4], path[4:8], path[8:12]]
+    assert library._birth.birth_states == [path[0:4], path[4:8], path[8:12]]
     assert all(users == frozenset({"a"}) for users in library.subtask_users())
     assert library.view().shared_counts.sum() == 11  # a's 11 visits only
     assert list(library._buffer) == path[1:]
