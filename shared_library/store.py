@@ -42,6 +42,10 @@ SCHEMA_VERSION = 3
 SUPPORTED_SCHEMAS = (2, 3)
 MAGIC = b"MLMDPLIB"
 _ENVIRONMENT_ARRAYS = ("passive_indptr", "passive_indices", "passive_data", "move_table")
+_OTHER_DYNAMICS = (
+    "passive_dynamics do not match the saved library's: it was grown on another environment's "
+    "dynamics"
+)
 _REQUIRED_KEYS = frozenset(
     {
         "schema_version",
@@ -186,6 +190,10 @@ def load(
             stored_passive, stored_moves = _environment(header, arrays)
     except (KeyError, TypeError, ValueError, AttributeError, IndexError, OSError) as error:
         raise ValueError(f"{name} has a malformed library payload: {error!r}") from error
+    if sp.issparse(passive_dynamics) and header["passive_sha256"] != _sha256_csr(
+        sp.csr_array(passive_dynamics, dtype=np.float64)
+    ):
+        raise ValueError(_OTHER_DYNAMICS)
     if header["schema_version"] < 3:
         if passive_dynamics is None or move_table is None:
             raise ValueError(
@@ -208,10 +216,7 @@ def load(
         subtask_rooms=subtask_rooms,
     )
     if _sha256_csr(library._passive) != header["passive_sha256"]:
-        raise ValueError(
-            "passive_dynamics do not match the saved library's: it was grown on another "
-            "environment's dynamics"
-        )
+        raise ValueError(_OTHER_DYNAMICS)
     if header.get("subtask_rooms_sha256") != _sha256_array(library._rooms):
         raise ValueError(
             "subtask_rooms do not match the saved library's (given rooms or their absence)"

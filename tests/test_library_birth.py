@@ -1,0 +1,116 @@
+"""shared_library.birth and .provenance: one class per birth rule behind one protocol."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from library_fixtures import env_tables, rooms_env
+
+from mlmdp_marl.experience import Experience
+from mlmdp_marl.online import BIRTH_SCOPES, OnlineConfig
+from mlmdp_marl.view import LibraryView
+from shared_library import LibraryView as ReExported
+from shared_library import SharedTaskLibrary, birth
+from shared_library.birth import BIRTH_RULES, BirthRule, LibraryBirth, make_birth_rule
+from shared_library.provenance import Provenance
+
+
+def test_the_view_lives_in_the_core_and_is_re_exported():
+    assert ReExported is LibraryView
+    assert not hasattr(LibraryView, "base_stamp")
+    passive, moves, agents = env_tables(rooms_env())
+    view = SharedTaskLibrary(passive, moves, agents=agents).view()
+    assert isinstance(view, LibraryView) and view.n_layers == 0 and view.n_subtasks(0) == 0
+
+
+def test_every_birth_scope_has_exactly_one_rule():
+    assert set(BIRTH_RULES) == set(BIRTH_SCOPES)
+    for scope in BIRTH_SCOPES:
+        rule = make_birth_rule(OnlineConfig(birth_scope=scope), 10)
+        assert isinstance(rule, BirthRule) and rule.name == scope
+        assert rule.first_visits == (scope == "visits") and rule.refined and rule.count == 0
+    rooms = make_birth_rule(OnlineConfig(), 10, np.zeros(10, dtype=np.int64))
+    assert isinstance(rooms, birth.GivenRooms) and isinstance(rooms, BirthRule)
+    assert not rooms.refined and not rooms.first_visits
+
+
+@pytest.mark.parametrize("scope", BIRTH_SCOPES)
+def test_a_rules_state_round_trips(scope):
+    def fed():
+        rule = make_birth_rule(OnlineConfig(birth_scope=scope, genesis_factors=(3, 2)), 20)
+        for step, state in enumerate(range(0, 14)):
+            agent = "ab"[step % 2]
+            if rule.first_visits:
+                rule.visit(agent, state, state + 1)
+            rule.discover(agent, state)
+        return rule
+
+    rule = fed()
+    again = make_birth_rule(OnlineConfig(birth_scope=scope, genesis_factors=(3, 2)), 20)
+    again.load_state(rule.to_state())
+    again.count = rule.count
+    assert again.to_state() == rule.to_state()
+    for state in (15, 16, 17, 18):  # the same births from here on
+        assert again.discover("a", state) == rule.discover("a", state)
+    assert again.to_state() == rule.to_state()
+
+
+def test_the_library_rule_counts_k_discoveries_of_anyone():
+    rule = LibraryBirth(OnlineConfig(genesis_factors=(3, 2)), 10)
+    assert [rule.discover(a, s) for a, s in zip("abab", range(4), strict=True)] == [
+        False,
+        False,
+        True,
+        False,
+    ]
+    assert rule.count == 1
+
+
+def test_a_new_rule_is_one_class_and_one_registry_entry(monkeypatch):
+    """A rule born on every second discovery, registered under an existing scope's name."""
+
+    class EverySecond(LibraryBirth):
+        name = "library"
+
+        def discover(self, agent, state):
+            self.count += 1
+            if self.count >= 2:
+                self.count = 0
+                return True
+            return False
+
+    monkeypatch.setitem(BIRTH_RULES, "library", EverySecond)
+    passive, moves, _ = env_tables(rooms_env(n_agents=1))
+    library = SharedTaskLibrary(passive, moves, OnlineConfig(), agents=["a"])
+    for state in range(9):
+        library.record("a", Experience(state, state + 1, 0.0))
+        library.commit()
+    assert library.n_subtasks(0) == 5  # ten states seen, one subtask per two
+
+
+def test_provenance_tracks_creators_users_and_main_subtasks():
+    from mlmdp_marl.online import FactorPair
+
+    provenance = Provenance(5, 2)
+    provenance.born(0, "a")
+    provenance.born(0, "b")
+    provenance.born(1, "b")
+    assert provenance.subtask_creators(0) == ("a", "b")
+    assert provenance.subtask_creators(1) == ("b",)
+    provenance.visit("c", 3)  # no main subtasks yet: no user
+    assert provenance.subtask_users() == (frozenset("a"), frozenset("b"))
+    np.testing.assert_array_equal(provenance.main_subtasks(), [-1] * 5)
+
+    class Model:
+        states = np.array([1, 3, 4])
+
+    D = np.array([[1.0, 0.0], [0.2, 0.9], [0.0, 0.0]])
+    provenance.set_main(Model(), FactorPair(D, D.T))
+    np.testing.assert_array_equal(provenance.main_subtasks(), [-1, 0, -1, 1, -1])
+    provenance.visit("c", 3)
+    provenance.visit("c", 4)  # an all-zero row: no subtask
+    assert provenance.subtask_users() == (frozenset("a"), frozenset("bc"))
+    again = Provenance(5, 2)
+    again.load_state(provenance.to_state())
+    assert again.subtask_users() == provenance.subtask_users()
+    assert again.subtask_creators(1) == ("b",)
