@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from envs import GridLayout, grid_foraging_v0, rooms_foraging_v0
-from mlmdp_marl.agents._rollout import play
+from mlmdp_marl.experiments.loop import play
 from mlmdp_marl.agents.base import Forager
 from mlmdp_marl.agents.qlearning import QLearningForager, boltzmann_probabilities
 from mlmdp_marl.agents.random_walker import RandomWalker
@@ -282,7 +282,7 @@ def test_play_does_not_depend_on_the_order_of_the_agents_dict():
     assert a["goals_at"]["forager_0"][0] == np.sum(goal_steps <= 500)
 
 
-def test_play_hooks_and_records():
+def test_play_records_into_libraries_and_calls_the_hook():
     env = rooms_foraging_v0.parallel_env(n_rooms=2, max_cycles=50)
     calls: list[tuple] = []
 
@@ -291,19 +291,29 @@ def test_play_hooks_and_records():
             super().observe(*args)
             return {"view": args[-1]}
 
+    class Library:
+        n_seen = 0
+
+        def view(self):
+            return "view"
+
+        def record(self, agent, experience):
+            calls.append(("record", agent, experience["view"]))
+
+        def commit(self):
+            calls.append(("commit",))
+
     agent = Recording(AGENT, env.unwrapped.layout.n_states, rng=0)
     result = play(
         env,
         {AGENT: agent},
         seed=0,
         steps=10,
-        view_fn=lambda: "view",
-        record_fn=lambda a, e: calls.append(("record", a, e["view"])),
-        before_step=lambda t: calls.append(("before", t)),
+        libraries={AGENT: Library()},
         after_step=lambda t, *rest: calls.append(("after", t, len(rest))),
     )
     assert result["steps"] == 10
-    assert calls[:3] == [("before", 1), ("record", AGENT, "view"), ("after", 1, 5)]
+    assert calls[:3] == [("record", AGENT, "view"), ("commit",), ("after", 1, 5)]
     assert len(calls) == 30
 
 

@@ -2,7 +2,7 @@
 
 With copy weights normalised at their global maximum, z around a forager that is far (in nats)
 from the most desirable copies underflows to 0 and its policy falls back to the passive walk;
-``agents.hierarchical._in_range`` rescales the weights so that z is ~1 at the forager.
+``forager_kernels.range_scaled`` rescales the weights so that z is ~1 at the forager.
 """
 
 from __future__ import annotations
@@ -11,14 +11,9 @@ import numpy as np
 import pytest
 
 from envs import grid_foraging_v0
-from mlmdp_marl.agents.hierarchical import (
-    FLUSH_NATS,
-    LOG_TOP,
-    LOW_DESIRABILITY,
-    HierarchicalForager,
-    _in_range,
-)
+from mlmdp_marl.agents.hierarchical import HierarchicalForager
 from mlmdp_marl.experiments.ablations import reveal_map
+from mlmdp_marl.forager_kernels import FLUSH_NATS, LOG_TOP, LOW_DESIRABILITY, range_scaled
 from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
@@ -26,15 +21,18 @@ LENGTH = 600
 CORRIDOR = "\n".join(["#" * (LENGTH + 2), "#S" + "." * (LENGTH - 1) + "#", "#" * (LENGTH + 2)])
 
 
-def _linear(Z: np.ndarray):
-    return lambda weights, scale: Z @ weights
+def _in_range(log_w: np.ndarray, Z: np.ndarray, here: int, near_max: float):
+    """range_scaled for one forager on a basis Z with no frontier: (log w, scale, z = Z w)."""
+    out, scale = range_scaled(log_w, lambda shift: (Z @ np.exp(log_w + shift))[here], near_max)
+    return out, scale, Z @ np.exp(out)
 
 
 def test_in_range_leaves_representable_desirabilities_alone() -> None:
     Z = np.array([[0.5, 0.1, 0.0], [0.1, 0.5, 0.1], [0.0, 0.1, 0.5]])
     log_w = np.array([0.0, -3.0, -10.0])
-    out, scale, z = _in_range(log_w, _linear(Z), 2, -10.0)
-    assert out is log_w and scale == 1.0
+    out, scale, z = _in_range(log_w, Z, 2, -10.0)
+    np.testing.assert_array_equal(out, log_w)
+    assert scale == 1.0
     np.testing.assert_array_equal(z, Z @ np.exp(log_w))
 
 
@@ -42,7 +40,7 @@ def test_in_range_brings_z_at_the_forager_back_to_one() -> None:
     # a chain: the desirable copy (state 0) is 690 nats from the forager (state 2)
     Z = np.array([[0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [np.exp(-690.0), 0.0, 0.5]])
     log_w = np.array([0.0, -2000.0, -3000.0])
-    out, scale, z = _in_range(log_w, _linear(Z), 2, -3000.0)
+    out, scale, z = _in_range(log_w, Z, 2, -3000.0)
     assert Z[2] @ np.exp(log_w) < LOW_DESIRABILITY
     assert z[2] == pytest.approx(1.0)  # shifted by exactly -log z
     assert scale == pytest.approx(np.exp(690.0))
@@ -54,7 +52,7 @@ def test_in_range_puts_the_top_weight_at_the_limit_when_z_underflowed() -> None:
     Z = np.array([[0.5, 0.0], [np.exp(-700.0), 0.5]])  # the best copy is 700 nats away
     log_w = np.array([-100.0, -2000.0])  # ... and the forager's own 1,900 nats below it
     assert (Z @ np.exp(log_w))[1] == 0.0
-    out, scale, z = _in_range(log_w, _linear(Z), 1, -2000.0)
+    out, scale, z = _in_range(log_w, Z, 1, -2000.0)
     assert out[0] == pytest.approx(LOG_TOP)
     assert z[1] == pytest.approx(np.exp(LOG_TOP - 700.0), rel=1e-9)
     assert out[1] == -np.inf  # 1,891 nats below z at the forager
@@ -64,7 +62,7 @@ def test_in_range_puts_the_top_weight_at_the_limit_when_z_underflowed() -> None:
 def test_in_range_falls_back_to_the_own_subtask() -> None:
     Z = np.array([[0.5, 0.0], [0.0, 0.5]])  # the best copy cannot reach the forager at all
     log_w = np.array([0.0, -3000.0])
-    out, scale, z = _in_range(log_w, _linear(Z), 1, -3000.0)
+    out, scale, z = _in_range(log_w, Z, 1, -3000.0)
     assert out[1] == 0.0 and z[1] == pytest.approx(0.5)
     assert out[0] == LOG_TOP  # clipped: only here does the shift change the policy
     assert scale == pytest.approx(np.exp(LOG_TOP))
@@ -87,7 +85,7 @@ def test_a_forager_far_from_novelty_walks_towards_it(condition: str) -> None:
     for _ in range(200):
         action = forager.act(np.int64(state), view)
         state = int(layout.move_table[state, action])
-    z_here = forager._desirability[int(view.local_index[start])]
-    assert 0 < z_here < np.inf
+    z_next = forager.desirability_at(view, start)
+    assert np.all((0 < z_next) & (z_next < np.inf))
     # A passive walk would be within about +-30 cells after 200 steps; the gradient wins.
     assert layout.cell_of(state)[1] - 60 > 100

@@ -5,13 +5,10 @@
   stored the same way.
 * ``SharedTaskLibrary.commit`` counts a transition between seen states without ``_apply``'s
   new-state checks; the result is ``_apply``'s.
-* ``HierarchicalForager.act`` draws with ``_draw`` on the explore row when ``passive_weight ==
-  0``: the same draw, with the same one ``rng.random()``.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 
 import numpy as np
@@ -24,10 +21,7 @@ from library_fixtures import (
     snapshot,
 )
 
-from mlmdp_marl.agents.hierarchical import HierarchicalForager, _draw
 from mlmdp_marl.experience import Experience
-from mlmdp_marl.experiments.episodes import make_env, make_foragers
-from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
 AGENTS = ["forager_0", "forager_1", "forager_2"]
@@ -117,56 +111,3 @@ def test_commit_of_seen_transitions_is_apply(tables, stream, buffer_size) -> Non
         assert list(twin._buffer or ()) == list(library._buffer or ())
         checked += 1
     assert checked > 20
-
-
-def test_inline_draw_is_draw() -> None:
-    """act's draw (passive_weight 0) = _draw on the explore row, with the same rng state."""
-    env = make_env(n_agents=2, max_cycles=2000, n_rooms=4)
-    foragers, libraries = make_foragers("online", env, 3, config=OnlineConfig())
-    observations, _ = env.reset(seed=3)
-    agents = sorted(foragers)
-    library = libraries[agents[0]]
-    checked = 0
-    for _ in range(600):
-        view = library.view()
-        actions = {}
-        for agent in agents:
-            forager: HierarchicalForager = foragers[agent]
-            state = int(observations[agent])
-            before = copy.deepcopy(forager.rng.bit_generator.state)
-            action = forager.act(observations[agent], view)
-            row = forager._rows.get(state)
-            if row is not None and row[4] and forager._desirability.size and row[0] <= 7:
-                n, probs, moves, index = row[:4]
-                z = forager._desirability[index].tolist()
-                weights = [p * v for p, v in zip(probs, z, strict=True)]
-                total = weights[0]
-                for w in weights[1:]:
-                    total += w
-                if total > 0 and np.isfinite(total):
-                    rng = np.random.default_rng()
-                    rng.bit_generator.state = before
-                    assert moves[_draw([w / total for w in weights], rng)] == action
-                    assert rng.bit_generator.state == forager.rng.bit_generator.state
-                    checked += 1
-            actions[agent] = action
-        following, rewards, _, _, _ = env.step(actions)
-        for agent in agents:
-            experience = foragers[agent].observe(
-                observations[agent], actions[agent], rewards[agent], following[agent], view
-            )
-            library.record(agent, experience)
-        library.commit()
-        observations = following
-    assert checked > 500
-
-
-@pytest.mark.parametrize(
-    "weights",
-    [[0.2, 0.3, 0.5], [0.0, 0.0, 1.0], [1.0], [0.25, 0.0, 0.25, 0.5, 0.0], [0.5, -0.1, 0.6]],
-)
-def test_draw_rows(weights) -> None:
-    """_draw itself (the reference of the inline draw): the index is within the row."""
-    rng = np.random.default_rng(0)
-    for _ in range(50):
-        assert 0 <= _draw(weights, rng) < len(weights)

@@ -318,7 +318,7 @@ def test_unseen_neighbours_are_optimistic_frontier() -> None:
 def test_forager_exploration_sign_through_the_library() -> None:
     """H.13 with the HierarchicalForager: shared counts decreasing to the right."""
     from envs import corridor_v0
-    from mlmdp_marl.agents import HierarchicalForager
+    from mlmdp_marl.agents import ForagerConfig, HierarchicalForager
     from mlmdp_marl.experience import Experience
 
     env = corridor_v0.parallel_env(n_states=10)
@@ -331,7 +331,9 @@ def test_forager_exploration_sign_through_the_library() -> None:
     library.commit()
     view = library.view()
     np.testing.assert_array_equal(view.shared_counts, np.arange(10, 0, -1))
-    forager = HierarchicalForager("forager_0", 10, condition="explore", rng=0)
+    forager = HierarchicalForager(
+        "forager_0", 10, condition="explore", config=ForagerConfig(count_scope="shared"), rng=0
+    )
     actions = np.array([forager.act(np.int64(5), view) for _ in range(4000)])
     right, left = np.mean(actions == 4), np.mean(actions == 3)
     se = math.sqrt((right + left) / 4000)

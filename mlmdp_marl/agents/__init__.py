@@ -1,6 +1,7 @@
 """Foragers: the hierarchical LMDP agent and its baselines, all with ``act`` / ``observe``."""
 
 from mlmdp_marl.agents.base import Forager
+from mlmdp_marl.agents.config import ForagerConfig
 from mlmdp_marl.agents.hierarchical import CONDITIONS, HierarchicalForager
 from mlmdp_marl.agents.qlearning import EXPLORATIONS, QLearningForager, boltzmann_probabilities
 from mlmdp_marl.agents.random_walker import RandomWalker
@@ -10,6 +11,7 @@ __all__ = [
     "CONDITIONS",
     "EXPLORATIONS",
     "Forager",
+    "ForagerConfig",
     "HierarchicalForager",
     "QLearningForager",
     "RandomWalker",

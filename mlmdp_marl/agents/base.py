@@ -1,6 +1,6 @@
 """The forager contract: two methods, as small as bsuite's ``Agent``.
 
-A forager is driven by a loop (``mlmdp_marl.agents._rollout.play`` or the lead's training loop):
+A forager is driven by a loop (``mlmdp_marl.experiments.loop.step_loop``):
 
     action = forager.act(observation, view)
     ... env.step ...

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from mlmdp_marl.agents import HierarchicalForager, QLearningForager, RandomWalker, SweeperForager
-from mlmdp_marl.agents.batched import shared_groups
+from mlmdp_marl.agents.config import FORAGER_FIELDS, ForagerConfig
+from mlmdp_marl.experiments.loop import step_loop
 from mlmdp_marl.online import OnlineConfig
 
 __all__ = [
@@ -140,10 +141,13 @@ def make_foragers(
     libraries: dict[str, Any] = {a: None for a in agents}
     if kind in ("online", "explore", "hier", "passive"):
         config = library_config(config or OnlineConfig(), library)
+        behaviour = ForagerConfig(**{name: getattr(config, name) for name in FORAGER_FIELDS})
         one = library in ("shared", "newcomer-fresh")
         shared = SharedTaskLibrary.from_env(env, config) if one else None
         for a in agents:
-            foragers[a] = HierarchicalForager(a, n_states, condition=kind, rng=rngs[a])
+            foragers[a] = HierarchicalForager(
+                a, n_states, condition=kind, config=behaviour, rng=rngs[a]
+            )
             if shared is not None and not (library == "newcomer-fresh" and a == agents[-1]):
                 libraries[a] = shared
             else:
@@ -215,91 +219,33 @@ def play_foragers(
     """
     agents = sorted(foragers)
     join_at = {a: int((join_at or {}).get(a, 0)) for a in agents}
-    unique_libraries = []
-    for a in agents:
-        lib = libraries.get(a)
-        if lib is not None and all(lib is not other for other in unique_libraries):
-            unique_libraries.append(lib)
-    library_id = {
-        a: next((i for i, lib in enumerate(unique_libraries) if lib is libraries[a]), -1)
-        for a in agents
-    }
-    checkpoints = sorted(int(c) for c in checkpoints if 0 < int(c) <= steps)
-    observations, _ = env.reset(seed=int(seed))
     n_states = env.unwrapped.layout.n_states
-    goals = dict.fromkeys(agents, 0)
-    goals_at = {a: [] for a in agents}
-    first_goal: dict[str, int | None] = dict.fromkeys(agents)
     visited = {a: np.zeros(n_states, dtype=bool) for a in agents}
-    coverage: dict[int, int | None] = dict.fromkeys(range(len(unique_libraries)))
-    # Per-agent lookups hoisted out of the loop; one view per library and step (view() is
-    # cached by the library until its version changes, so every forager of a library gets the
-    # same object as before).
-    # the other libraries a forager's experience teaches the map to (map-only membership)
-    feeds = {
-        a: [
-            lib
-            for lib in unique_libraries
-            if lib is not libraries.get(a) and a in getattr(lib, "map_members", ())
-        ]
-        for a in agents
+
+    def mark(step, observations, actions, rewards, observations_next, infos) -> None:
+        for a in agents:
+            if step > join_at[a] and a in observations_next:
+                visited[a][observations_next[a]] = True
+
+    record = step_loop(
+        env,
+        foragers,
+        libraries,
+        seed=int(seed),
+        steps=int(steps),
+        join_at=join_at,
+        after_step=mark,
+        n_states=n_states,
+    )
+    checkpoints = sorted(int(c) for c in checkpoints if 0 < int(c) <= record.steps)
+    goals_at = {
+        a: np.searchsorted(record.goal_steps[a], checkpoints, side="right").tolist() for a in agents
     }
-    table = [(a, foragers[a], libraries.get(a), join_at[a], visited[a], feeds[a]) for a in agents]
-    late = max(join_at.values(), default=0)  # after this step nobody waits any more
-    lib_index = {id(lib): i for i, lib in enumerate(unique_libraries)}
-    agent_lib = [(lib_index[id(lib)] if lib is not None else -1) for _, _, lib, _, _, _ in table]
-    pending_checkpoints = list(checkpoints)
-    # foragers sharing a library recompose their due tasks in one batch (agents.batched)
-    groups = [
-        (lib_index[id(lib)], group)
-        for lib, group in shared_groups(foragers, libraries, join_at=join_at)
-    ]
-    views: dict[str, Any] = {}
-    last_views: list = [None]  # the views of ``views`` (LibraryView compares by identity)
-    for step in range(1, steps + 1):
-        if not env.agents:
-            break
-        lib_views = [lib.view() for lib in unique_libraries]
-        for index, group in groups:
-            group.prepare(lib_views[index], observations, step)
-        if lib_views != last_views:  # a library's version changed (or the first step)
-            views = {
-                a: (lib_views[i] if i >= 0 else None)
-                for a, i in zip(agents, agent_lib, strict=True)
-            }
-            last_views = lib_views
-        actions = {}
-        if step > late:
-            for a, forager, _, _, _, _ in table:
-                actions[a] = forager.act(observations[a], views[a])
-        else:
-            for a, forager, _, joins, _, _ in table:
-                actions[a] = 0 if step <= joins else forager.act(observations[a], views[a])
-        observations_next, rewards, _, _, _ = env.step(actions)
-        for a, forager, lib, joins, seen, feed in table:
-            if step <= joins:
-                continue
-            reward = rewards[a]
-            state_next = observations_next[a]
-            experience = forager.observe(observations[a], actions[a], reward, state_next, views[a])
-            seen[state_next] = True
-            if reward > 0:
-                goals[a] += 1
-                if first_goal[a] is None:
-                    first_goal[a] = step - joins
-            if lib is not None:
-                lib.record(a, experience)
-            for other in feed:
-                other.record(a, experience)
-        for index, lib in enumerate(unique_libraries):
-            lib.commit()
-            if coverage[index] is None and lib.n_seen == n_states:
-                coverage[index] = step
-        observations = observations_next
-        while pending_checkpoints and pending_checkpoints[0] == step:
-            for a in agents:
-                goals_at[a].append(goals[a])
-            pending_checkpoints = pending_checkpoints[1:]
+    first_goal = {
+        a: (record.goal_steps[a][0] - join_at[a] if record.goal_steps[a] else None) for a in agents
+    }
+    coverage = record.coverage_step
+    library_id = record.library_of
     created, borrowed = {}, {}
     share = dict.fromkeys(agents, 0.0)
     for a in agents:

@@ -41,7 +41,8 @@ def corridor_run(
 ) -> dict[str, Any]:
     """One corridor run; returns per-step furthest/distinct/subtask counts and D snapshots."""
     from envs import corridor_v0
-    from mlmdp_marl.agents import HierarchicalForager
+    from mlmdp_marl.agents import ForagerConfig, HierarchicalForager
+    from mlmdp_marl.experiments.loop import step_loop
     from mlmdp_marl.online import OnlineConfig
     from shared_library import SharedTaskLibrary
 
@@ -50,37 +51,33 @@ def corridor_run(
     config = OnlineConfig(
         genesis_factors=GENESIS,
         hierarchy=form,
-        mixture_weights=weights,
         refresh_interval=1,
         nmf_interval=10,
         nmf_interval_max=10,
+        state_reward=-0.1,  # the spec's corridor settings (F.8), not the rooms-tuned defaults
+    )
+    behaviour = ForagerConfig(
+        hierarchy=form,
+        mixture_weights=weights,
         higher_interval=10,
         # weights form: a passive share of 1/2 for every condition but passive, matched with
         # explore's (1/2, 1/2, 0); the rest is the composed (exploration x hierarchy) task
         passive_weight=1.0 if condition == "passive" else 0.5,
         novelty_sharpness=1.0,
-        state_reward=-0.1,  # the spec's corridor settings (F.8), not the rooms-tuned defaults
         instruction_sharpness=10.0,
         higher_novelty_sharpness=10.0,
     )
     library = SharedTaskLibrary.from_env(env, config)
     agent = "forager_0"
-    forager = HierarchicalForager(agent, n_states, condition=condition, rng=seed)
-    observations, _ = env.reset(seed=seed)
+    forager = HierarchicalForager(agent, n_states, condition=condition, config=behaviour, rng=seed)
     furthest, distinct, subtasks = [], [], []
     seen = np.zeros(n_states, dtype=bool)
-    seen[int(observations[agent])] = True
     heat = {}
-    for step in range(1, steps + 1):
-        view = library.view()
-        action = forager.act(observations[agent], view)
-        nxt, rewards, _, _, infos = env.step({agent: action})
-        library.record(
-            agent, forager.observe(observations[agent], action, rewards[agent], nxt[agent], view)
-        )
-        library.commit()
-        observations = nxt
-        seen[int(nxt[agent])] = True
+
+    def measure(step, observations, actions, rewards, observations_next, infos) -> None:
+        if step == 1:
+            seen[int(observations[agent])] = True
+        seen[int(observations_next[agent])] = True
         furthest.append(int(infos[agent]["furthest"]))
         distinct.append(int(seen.sum()))
         subtasks.append([library.n_subtasks(layer) for layer in range(len(GENESIS))])
@@ -91,6 +88,8 @@ def corridor_run(
                 image = np.full((view.factors[0].n_subtasks, n_states), np.nan)
                 image[:, states] = view.factors[0].subtask_factor.T
                 heat[step] = image
+
+    step_loop(env, {agent: forager}, {agent: library}, seed=seed, steps=steps, after_step=measure)
     return {"furthest": furthest, "distinct": distinct, "subtasks": subtasks, "heat": heat}
 
 

@@ -1,0 +1,229 @@
+"""The forager's incremental state equals a fresh recomputation from its counts.
+
+Property tests over random small worlds, forager counts and step sequences (hypothesis):
+
+* the copy weights a forager holds between recompositions are, bit for bit, the weight rule
+  applied to its current counts (:func:`~mlmdp_marl.forager_kernels.copy_weights`);
+* every recomposition equals an independent dense recomputation from the counts: the layers'
+  desirabilities by dense products and the base copy basis by a dense solve of
+  ``Z = (I - M R / (1 + eps))^{-1} M eps / (1 + eps)``, to 1e-9 in log space;
+* z at the next states, which is all that ``act`` reads, equals ``Z w + s z_frontier`` of
+  that dense solve (and the discounted frontier value where a next state is not modelled);
+* a batch of foragers recomposes each exactly as it would alone;
+* a run is a function of its seed, whatever the order of the foragers' dict.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from library_fixtures import SMALL_CONFIG, rooms_env
+
+from mlmdp_marl.agents import ForagerConfig, HierarchicalForager
+from mlmdp_marl.agents.hierarchical import base_sharpness, composes_weights, recompose
+from mlmdp_marl.experiments.episodes import make_foragers, play_foragers
+from mlmdp_marl.forager_kernels import LOG_TOP, copy_weights, range_scaled
+from shared_library import SharedTaskLibrary
+
+
+def dense_copy_basis(model) -> np.ndarray:
+    """Z of a layer by a dense solve of its own dynamics (independent of its factorisation)."""
+    n = model.n_interior
+    eps = model.boundary_mass
+    R = model.interior_dynamics
+    R = R.toarray() if hasattr(R, "toarray") else np.asarray(R)
+    m = np.asarray(model.exponentiated_reward)
+    A = np.eye(n) - (m / (1 + eps))[:, None] * R
+    return np.maximum(np.linalg.solve(A, np.diag(m * eps / (1 + eps))), 0.0)
+
+
+def _composed(membership, upper, kappa):
+    drive = membership @ upper
+    if not drive.max() > 0:
+        return np.zeros(membership.shape[0])
+    with np.errstate(divide="ignore"):
+        return kappa * np.maximum(np.log(drive / drive.max()), -1e5 / max(kappa, 1.0))
+
+
+def _ranged_dense(log_w, Z, frontier, here, near):
+    def z_here(shift):
+        return float(
+            (Z @ np.exp(log_w + shift))[here] + np.exp(min(shift, LOG_TOP)) * frontier[here]
+        )
+
+    return range_scaled(log_w, z_here, near)
+
+
+def reference_recomposition(view, counts, here, condition, config):
+    """(log w, scale) of the base layer from ``counts`` (n_0,), with dense numpy products."""
+    layers = view.layers
+    log_w = -base_sharpness(condition, config) * (counts - counts.min())
+    if composes_weights(condition, config) and len(layers) >= 2 and view.n_subtasks(0) >= 2:
+        occupancy = [counts]
+        for layer in range(1, len(layers)):
+            occupancy.append(occupancy[-1] @ view.occupancy[layer - 1])
+        positions, p = [here], None
+        for layer in range(1, len(layers)):
+            O = view.occupancy[layer - 1]
+            p = (O[here] if here >= 0 else O.sum(axis=0)) if p is None else p @ O
+            positions.append(int(np.argmax(p)) if p.size and p.max() > 0 else -1)
+        u = [None] * len(layers)
+        for layer in range(len(layers) - 1, 0, -1):
+            model = layers[layer]
+            occ = occupancy[layer]
+            lw = -config.higher_novelty_sharpness * (occ - occ.min())
+            if layer + 1 < len(layers) and view.n_subtasks(layer) >= 2:
+                lw = lw + _composed(
+                    view.membership[layer], u[layer + 1], config.instruction_sharpness
+                )
+            Z, zf, pos = np.asarray(model.copy_basis), model.frontier_desirability, positions[layer]
+            scale = 1.0
+            if pos >= 0:
+                lw, scale = _ranged_dense(lw, Z, zf, pos, lw[pos])
+            u[layer] = Z @ np.exp(lw) + scale * zf
+        log_w = log_w + _composed(view.membership[0], u[1], config.instruction_sharpness)
+    base = layers[0]
+    Z0 = dense_copy_basis(base)
+    scale = 1.0
+    if here >= 0:
+        near = log_w[here]
+        if view.membership and view.membership[0].shape[1]:
+            column = view.membership[0][:, int(np.argmax(view.membership[0][here]))]
+            pool = log_w[column >= 0.5 * column.max()]
+            near = pool[np.isfinite(pool)].max() if np.isfinite(pool).any() else near
+        log_w, scale = _ranged_dense(log_w, Z0, base.frontier_desirability, here, near)
+    return log_w, scale, Z0
+
+
+def check_against_reference(forager, view, state) -> None:
+    base = view.layers[0]
+    counts = forager._count_source(view)[base.states]
+    here = int(view.local_index[state])
+    want, scale, Z0 = reference_recomposition(view, counts, here, forager.condition, forager.config)
+    got = forager.offsets - base_sharpness(forager.condition, forager.config) * counts
+    finite = np.isfinite(want)
+    margin = 1e-6  # entries this close to the flush floor may fall either side of it
+    floor = (
+        np.log(max((Z0[here] @ np.exp(want)) + scale * base.frontier_desirability[here], 1e-300))
+        - 80
+        if here >= 0
+        else -np.inf
+    )
+    clear = np.abs(np.where(finite, want, -1e300) - floor) > margin
+    assert np.array_equal(np.isfinite(got)[clear], finite[clear])
+    both = finite & np.isfinite(got)
+    np.testing.assert_allclose(got[both], want[both], rtol=1e-9, atol=1e-9)
+    assert forager.frontier_scale == pytest.approx(scale, rel=1e-9)
+    # z at the next states, as act reads it
+    targets = view.neighbours[state]
+    local = view.local_index[targets]
+    z_ref = Z0 @ forager.weights + forager.frontier_scale * base.frontier_desirability
+    beta = base_sharpness(forager.condition, forager.config)
+    optimism = view.config.frontier_optimism
+    frontier_value = (
+        optimism * forager.frontier_scale * np.exp(-beta * forager._count_source(view)[targets])
+    )
+    want_z = np.where(local >= 0, z_ref[np.maximum(local, 0)], frontier_value)
+    np.testing.assert_allclose(forager.desirability_at(view, state), want_z, rtol=1e-9, atol=0)
+
+
+CONDITION = st.sampled_from(["online", "explore", "hier"])
+BEHAVIOUR = st.builds(
+    ForagerConfig,
+    novelty_sharpness=st.sampled_from([0.5, 3.0, 10.0]),
+    higher_novelty_sharpness=st.sampled_from([10.0, 300.0]),
+    instruction_sharpness=st.sampled_from([5.0, 20.0]),
+    higher_interval=st.integers(1, 12),
+    count_scope=st.sampled_from(["agent", "shared"]),
+)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n_rooms=st.integers(2, 5),
+    room_size=st.integers(3, 4),
+    n_agents=st.integers(1, 3),
+    steps=st.integers(20, 260),
+    seed=st.integers(0, 10_000),
+    condition=CONDITION,
+    behaviour=BEHAVIOUR,
+)
+def test_incremental_state_equals_a_fresh_recomputation(
+    n_rooms, room_size, n_agents, steps, seed, condition, behaviour
+) -> None:
+    env = rooms_env(n_agents=n_agents, n_rooms=n_rooms, room_size=room_size, max_cycles=steps)
+    library = SharedTaskLibrary.from_env(env, SMALL_CONFIG)
+    agents = sorted(env.possible_agents)
+    rng = np.random.default_rng(seed)
+    foragers = {
+        a: HierarchicalForager(
+            a, env.unwrapped.layout.n_states, condition=condition, config=behaviour, rng=rng
+        )
+        for a in agents
+    }
+    observations, _ = env.reset(seed=seed)
+    checked = 0
+    for _ in range(steps):
+        view = library.view()
+        actions = {a: foragers[a].act(observations[a], view) for a in agents}
+        for a in agents:
+            forager = foragers[a]
+            if view.layers and forager._version == view.version and forager.weights.size:
+                counts = forager._count_source(view)[view.layers[0].states]
+                beta = base_sharpness(condition, behaviour)
+                np.testing.assert_array_equal(
+                    forager.weights, copy_weights(forager.offsets[None], counts[None], beta)[0]
+                )
+                if forager._since_refresh == 0:  # recomposed in this act
+                    check_against_reference(forager, view, int(observations[a]))
+                    checked += 1
+        nxt, rewards, _, _, _ = env.step(actions)
+        for a in agents:
+            library.record(
+                a, foragers[a].observe(observations[a], actions[a], rewards[a], nxt[a], view)
+            )
+        library.commit()
+        observations = nxt
+    assert checked > 0
+
+
+@pytest.mark.parametrize("condition", ["online", "explore", "hier"])
+def test_a_batch_recomposes_each_forager_as_alone(condition) -> None:
+    env = rooms_env(n_agents=4)
+    foragers, libraries = make_foragers(condition, env, 3, config=SMALL_CONFIG, library="shared")
+    play_foragers(env, foragers, libraries, seed=3, steps=300, checkpoints=[300])
+    view = libraries["forager_0"].view()
+    agents = sorted(foragers)
+    states = [int(view.layers[0].states[k * 5]) for k in range(len(agents))]
+    batch = [copy.deepcopy(foragers[a]) for a in agents]
+    recompose(view, batch, states)
+    for forager, state, a in zip(batch, states, agents, strict=True):
+        alone = copy.deepcopy(foragers[a])
+        recompose(view, [alone], [state])
+        np.testing.assert_array_equal(forager.offsets, alone.offsets)
+        np.testing.assert_array_equal(forager.weights, alone.weights)
+        assert forager.frontier_scale == alone.frontier_scale
+
+
+def _fingerprint(order: list[str]):
+    env = rooms_env(n_agents=3)
+    foragers, libraries = make_foragers("online", env, 11, config=SMALL_CONFIG, library="shared")
+    foragers = {a: foragers[a] for a in order}
+    result = play_foragers(env, foragers, libraries, seed=11, steps=400, checkpoints=[400])
+    return (
+        result.goals_at,
+        {a: foragers[a].counts.tobytes() for a in order},
+        {a: foragers[a].weights.tobytes() for a in order},
+        {a: foragers[a].rng.bit_generator.state["state"]["state"] for a in order},
+    )
+
+
+def test_a_run_is_a_function_of_its_seed_whatever_the_dict_order() -> None:
+    agents = ["forager_0", "forager_1", "forager_2"]
+    first = _fingerprint(agents)
+    assert _fingerprint(agents) == first
+    assert _fingerprint(agents[::-1]) == first
