@@ -20,9 +20,10 @@ corridor. Measured here, in the same run:
    on the minimal env; with 1 agent alongside).
 
 Every time is process CPU time (``time.process_time``), the best of ``--rounds`` rounds
-(a difference is taken between the two best times), so that time spent descheduled on a
-busy machine does not count. Short untimed warm-up runs of each configuration come first
-(imports, JIT compilation). BLAS is pinned to one thread. The load average is recorded.
+(a difference is taken between the two best times; the cheap anchor runs 5 times per
+round), so that time spent descheduled on a busy machine does not count. Short untimed
+warm-up runs of each configuration come first (imports, JIT compilation). BLAS is pinned
+to one thread. The load average is recorded.
 
 Usage (from the repository root)::
 
@@ -67,6 +68,7 @@ SHARING_STEPS = (10_000, 30_000)
 SHARING_SPEEDUP_TARGET = 3.0  # min marginal rate of 8 sharing foragers, in one forager's
 SHARING_ANCHOR_TARGET = 2.0  # max marginal time per agent-step, in anchor units
 N_ROOMS = 20
+ANCHOR_REPEATS = 5  # anchor runs per round: it is cheap, and more tries find a quiet moment
 
 
 def load_anchor():
@@ -116,7 +118,8 @@ def single_foragers(steps: int, rounds: int, seed: int) -> dict[str, object]:
     best = {"anchor": float("inf"), "online": float("inf"), "explore": float("inf")}
     goals: dict[str, object] = {}
     for _ in range(rounds):
-        best["anchor"] = min(best["anchor"], anchor.anchor_round_seconds(1, steps, seed))
+        for _ in range(ANCHOR_REPEATS):
+            best["anchor"] = min(best["anchor"], anchor.anchor_round_seconds(1, steps, seed))
         for kind in ("online", "explore"):
             seconds, goals[kind] = forager_run(kind, 1, steps, seed, "independent")
             best[kind] = min(best[kind], seconds)
@@ -156,9 +159,10 @@ def sharing(rounds: int, seed: int, steps: tuple[int, int]) -> dict[str, object]
     goals: dict[int, object] = {}
     for _ in range(rounds):
         for n_agents in (1, SHARING_AGENTS):
-            anchor_best[n_agents] = min(
-                anchor_best[n_agents], anchor.anchor_round_seconds(n_agents, span, seed)
-            )
+            for _ in range(ANCHOR_REPEATS):
+                anchor_best[n_agents] = min(
+                    anchor_best[n_agents], anchor.anchor_round_seconds(n_agents, span, seed)
+                )
             library = "shared" if n_agents > 1 else "independent"
             for n_steps in steps:
                 seconds, run_goals = forager_run("online", n_agents, n_steps, seed, library)
