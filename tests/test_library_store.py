@@ -21,10 +21,11 @@ from library_fixtures import (
     snapshot,
 )
 
+from mlmdp_marl.online import OnlineConfig
 from shared_library import SCHEMA_VERSION, SharedTaskLibrary
 from shared_library.store import SUPPORTED_SCHEMAS
 
-VISITS = SMALL_CONFIG.__class__(genesis_factors=(3, 2), nmf_interval=20, birth_scope="visits")
+VISITS = OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="visits")
 
 
 def _stream(tables, steps=160):
