@@ -36,7 +36,17 @@ __all__ = [
     "novelty_log_weights",
     "composed_log_factor",
     "range_scaled",
+    "range_scaled_row",
+    "range_shift",
+    "range_retry",
+    "flushed",
+    "row_z",
+    "desirability_row",
     "layer_desirabilities",
+    "higher_layers",
+    "near_max",
+    "novelty_row",
+    "composed_row",
     "row_products",
     "controlled_row",
     "target_desirability",
@@ -73,16 +83,23 @@ def copy_weights(offsets: np.ndarray, counts: np.ndarray, sharpness: float) -> n
 
 
 @njit(cache=True)
+def novelty_row(counts: np.ndarray, sharpness: float) -> np.ndarray:
+    """log w = -beta (f - min f) (E22 with the novelty sign), (n,) -> (n,), all <= 0."""
+    low = math.inf
+    for value in counts:
+        low = min(low, value)
+    out = np.empty(counts.size)
+    for j in range(counts.size):
+        out[j] = -sharpness * (counts[j] - low)
+    return out
+
+
+@njit(cache=True)
 def novelty_log_weights(counts: np.ndarray, sharpness: float) -> np.ndarray:
-    """log w = -beta (f - min f) per row (E22 with the novelty sign), (K, n) -> (K, n), <= 0."""
-    k_rows, n = counts.shape
-    out = np.empty((k_rows, n))
-    for k in range(k_rows):
-        low = math.inf
-        for j in range(n):
-            low = min(low, counts[k, j])
-        for j in range(n):
-            out[k, j] = -sharpness * (counts[k, j] - low)
+    """:func:`novelty_row` of every row, (K, n) -> (K, n)."""
+    out = np.empty(counts.shape)
+    for k in range(counts.shape[0]):
+        out[k] = novelty_row(counts[k], sharpness)
     return out
 
 
@@ -102,35 +119,110 @@ def row_products(rows: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def composed_log_factor(membership: np.ndarray, upper: np.ndarray, kappa: float) -> np.ndarray:
-    """kappa log(M u / max M u) per lower state, (n, m) and (K, m) -> (K, n), all <= 0.
+def composed_row(membership: np.ndarray, upper: np.ndarray, kappa: float) -> np.ndarray:
+    """kappa log(M u / max M u) per lower state, (n, m) and (m,) -> (n,), all <= 0.
 
     The weights form of the hierarchy: the higher layer's desirability u, spread over the lower
     states by their soft membership M, multiplies the lower copy weights. Far states keep their
-    order (no floor near exp(-700); :func:`range_scaled` brings the part near the forager back
-    into range); only a zero drive is floored, at -1e5 nats (divided by max(kappa, 1)). A row
-    whose drive is nowhere positive gives zeros.
+    order (no floor near exp(-700): range scaling brings the part near the forager back into
+    range); only a zero drive is floored, at -1e5 nats (divided by max(kappa, 1)). Where the
+    drive is nowhere positive the factor is 0.
     """
     n, m = membership.shape
-    k_rows = upper.shape[0]
-    out = np.zeros((k_rows, n))
-    floor = _ZERO_DRIVE / max(kappa, 1.0)
+    out = np.zeros(n)
     drive = np.empty(n)
-    for k in range(k_rows):
-        peak = -math.inf
-        for i in range(n):
-            total = 0.0
-            for j in range(m):
-                total += membership[i, j] * upper[k, j]
-            drive[i] = total
-            peak = max(peak, total)
-        if not peak > 0.0:
-            continue
-        for i in range(n):
-            ratio = drive[i] / peak
-            log_ratio = math.log(ratio) if ratio > 0.0 else -math.inf
-            out[k, i] = kappa * max(log_ratio, floor)
+    peak = -math.inf
+    for i in range(n):
+        total = 0.0
+        for j in range(m):
+            total += membership[i, j] * upper[j]
+        drive[i] = total
+        peak = max(peak, total)
+    if not peak > 0.0:
+        return out
+    floor = _ZERO_DRIVE / max(kappa, 1.0)
+    for i in range(n):
+        ratio = drive[i] / peak
+        log_ratio = math.log(ratio) if ratio > 0.0 else -math.inf
+        out[i] = kappa * max(log_ratio, floor)
     return out
+
+
+@njit(cache=True)
+def composed_log_factor(membership: np.ndarray, upper: np.ndarray, kappa: float) -> np.ndarray:
+    """:func:`composed_row` of every row of ``upper``, (n, m) and (K, m) -> (K, n)."""
+    out = np.empty((upper.shape[0], membership.shape[0]))
+    for k in range(upper.shape[0]):
+        out[k] = composed_row(membership, upper[k], kappa)
+    return out
+
+
+@njit(cache=True)
+def range_shift(value: float, log_weights: np.ndarray):
+    """The first decision of range scaling from z at the forager (``value``, at shift 0).
+
+    Returns (shift, log z at the forager after it, retry): with ``retry`` z there was 0, the
+    largest weight is put at exp(LOG_TOP) and z must be evaluated again at ``shift``
+    (:func:`range_retry`).
+    """
+    shift = 0.0
+    log_z = math.log(value) if value > 0.0 else 0.0
+    if not value < LOW_DESIRABILITY:
+        return shift, log_z, False
+    top = -math.inf
+    for entry in log_weights:
+        if math.isfinite(entry):
+            top = max(top, entry)
+    if top == -math.inf:
+        top = 0.0
+    if value > 0.0:
+        shift = min(-math.log(value), LOG_TOP - top)
+        return shift, log_z + shift, False
+    return LOG_TOP - top, log_z, True
+
+
+@njit(cache=True)
+def range_retry(value: float, shift: float, near_max: float):
+    """The second decision, from z at the forager re-evaluated at ``shift``: keep the shift
+    if z is now positive, else shift by ``-near_max`` (the forager's own subtask's best copy at
+    weight 1). Returns (shift, log z at the forager)."""
+    if value > 0.0:
+        return shift, math.log(value)
+    if math.isfinite(near_max):
+        return -near_max, 0.0
+    return shift, 0.0
+
+
+@njit(cache=True)
+def flushed(log_weights: np.ndarray, shift: float, log_z: float):
+    """Shifted log weights (clipped at LOG_TOP), -inf where more than FLUSH_NATS below log z at
+    the forager; and the frontier scale exp(min(shift, LOG_TOP)). (n,) -> ((n,), float)."""
+    out = np.empty(log_weights.size)
+    floor = log_z - FLUSH_NATS
+    for j in range(log_weights.size):
+        entry = min(log_weights[j] + shift, LOG_TOP) if shift != 0.0 else log_weights[j]
+        out[j] = entry if entry >= floor else -math.inf
+    return out, math.exp(min(shift, LOG_TOP))
+
+
+@njit(cache=True)
+def row_z(row: np.ndarray, log_weights: np.ndarray, shift: float, frontier: float) -> float:
+    """z at a state from its copy-basis row: row . exp(log w + shift) + exp(shift) z_frontier."""
+    total = 0.0
+    for j in range(row.size):
+        if row[j] != 0.0:
+            total += row[j] * math.exp(log_weights[j] + shift)
+    return total + math.exp(min(shift, LOG_TOP)) * frontier
+
+
+@njit(cache=True)
+def range_scaled_row(log_weights: np.ndarray, row: np.ndarray, frontier: float, near_max: float):
+    """:func:`range_scaled` with z at the forager from its copy-basis row (:func:`row_z`)."""
+    value = row_z(row, log_weights, 0.0, frontier)
+    shift, log_z, retry = range_shift(value, log_weights)
+    if retry:
+        shift, log_z = range_retry(row_z(row, log_weights, shift, frontier), shift, near_max)
+    return flushed(log_weights, shift, log_z)
 
 
 def range_scaled(
@@ -145,7 +237,9 @@ def range_scaled(
     computed again; if it is still 0, the weights are shifted by ``-near_max`` (the forager's
     own subtask's largest log weight) and clipped at LOG_TOP. Last, weights below
     exp(-FLUSH_NATS) of z at the forager are set to 0 (they change z near the forager by less
-    than that factor and keep products out of the subnormal range).
+    than that factor and keep products out of the subnormal range). The decisions are
+    :func:`range_shift`, :func:`range_retry` and :func:`flushed`; this form takes any way of
+    evaluating z at the forager (:func:`range_scaled_row` is the one from a basis row).
 
     Args:
         log_weights: (n,) log copy weights.
@@ -156,45 +250,154 @@ def range_scaled(
     Returns:
         (log weights (n,), -inf for flushed copies; the frontier scale exp(shift)).
     """
-    value = z_here(0.0)
-    shift = 0.0
-    log_z_here = math.log(value) if value > 0.0 else 0.0
-    if value < LOW_DESIRABILITY:
-        finite = log_weights[np.isfinite(log_weights)]
-        top = float(finite.max()) if finite.size else 0.0
-        if value > 0.0:
-            shift = min(-math.log(value), LOG_TOP - top)
-            log_z_here += shift
-        else:
-            shift = LOG_TOP - top
-            value = z_here(shift)
-            if value > 0.0:
-                log_z_here = math.log(value)
-            elif math.isfinite(near_max):
-                shift = -near_max
-                log_z_here = 0.0
-    shifted = np.minimum(log_weights + shift, LOG_TOP) if shift != 0.0 else log_weights.copy()
-    shifted[shifted < log_z_here - FLUSH_NATS] = -np.inf
-    return shifted, math.exp(min(shift, LOG_TOP))
+    shift, log_z, retry = range_shift(z_here(0.0), log_weights)
+    if retry:
+        shift, log_z = range_retry(z_here(shift), shift, near_max)
+    return flushed(log_weights, shift, log_z)
+
+
+@njit(cache=True)
+def desirability_row(
+    basis: np.ndarray, frontier: np.ndarray, log_weights: np.ndarray, scale: float
+) -> np.ndarray:
+    """z = Z w + s z_frontier (E9), basis (n, n), (n,) log weights -> (n,)."""
+    n = log_weights.size
+    weights = np.empty(n)
+    for j in range(n):
+        weights[j] = math.exp(log_weights[j])
+    out = np.empty(basis.shape[0])
+    for i in range(basis.shape[0]):
+        total = 0.0
+        for j in range(n):
+            total += basis[i, j] * weights[j]
+        out[i] = total + scale * frontier[i]
+    return out
 
 
 @njit(cache=True)
 def layer_desirabilities(
     basis: np.ndarray, frontier: np.ndarray, log_weights: np.ndarray, scales: np.ndarray
 ) -> np.ndarray:
-    """z = Z w + s z_frontier for every row (E9), basis (n, n), (K, n) log weights -> (K, n)."""
-    k_rows, n = log_weights.shape
-    out = np.empty((k_rows, n))
-    weights = np.empty(n)
-    for k in range(k_rows):
-        for j in range(n):
-            weights[j] = math.exp(log_weights[k, j])
-        for i in range(n):
-            total = 0.0
-            for j in range(n):
-                total += basis[i, j] * weights[j]
-            out[k, i] = total + scales[k] * frontier[i]
+    """:func:`desirability_row` of every row, (K, n) log weights and (K,) scales -> (K, n)."""
+    out = np.empty((log_weights.shape[0], basis.shape[0]))
+    for k in range(log_weights.shape[0]):
+        out[k] = desirability_row(basis, frontier, log_weights[k], scales[k])
     return out
+
+
+@njit(cache=True)
+def _vector_matrix(vector: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    out = np.zeros(matrix.shape[1])
+    for i in range(vector.size):
+        if vector[i] != 0.0:
+            for j in range(matrix.shape[1]):
+                out[j] += vector[i] * matrix[i, j]
+    return out
+
+
+@njit(cache=True)
+def _most_likely(p: np.ndarray) -> int:
+    best, peak = -1, 0.0
+    for j in range(p.size):
+        if p[j] > peak:
+            best, peak = j, p[j]
+    return best
+
+
+@njit(cache=True)
+def higher_layers(
+    counts: np.ndarray,
+    here: np.ndarray,
+    occupancies,
+    memberships,
+    bases,
+    frontiers,
+    higher_sharpness: float,
+    kappa: float,
+):
+    """The higher layers' desirabilities, top-down, and their factor on the base copy weights.
+
+    For each forager (row of ``counts``): layer l's occupancy counts ``f_l = f_{l-1} O_{l-1}``
+    (O = column-normalised D), its most likely state there (argmax of the soft occupancy
+    ``p_l = p_{l-1} O_{l-1}``, ``p_1`` = the O_0 row of its base state, or O_0's column sums
+    when that is not modelled; none where p_l is all 0); from the top down, log w_l =
+    novelty (beta_h) + kappa log(M_l u_{l+1} / max) when layer l has >= 2 subtasks above it,
+    range-scaled at the forager's state of layer l, and u_l = Z_l w_l + s z_frontier (E9).
+    The base factor is kappa log(M_0 u_1 / max).
+
+    Args:
+        counts: (K, n_0) visit counts of the base states; here: (K,) local base states (-1:
+            not modelled).
+        occupancies: L - 1 arrays O_l (n_l, n_{l+1}); memberships: L - 1 arrays M_l
+            (n_l, n_{l+1}) (row-normalised D); bases: L - 1 copy bases Z_l (n_l, n_l), l >= 1;
+            frontiers: L - 1 vectors z_frontier of layers l >= 1.
+        higher_sharpness: beta_h; kappa: the instruction sharpness.
+
+    Returns:
+        (base factor (K, n_0), u_1 (K, n_1), layer 1's frontier scale (K,)).
+    """
+    k_rows, n0 = counts.shape
+    n_higher = len(occupancies)
+    factor = np.zeros((k_rows, n0))
+    u_one = np.zeros((k_rows, bases[0].shape[0]))
+    scale_one = np.ones(k_rows)
+    for k in range(k_rows):
+        occupancy = [counts[k]]
+        for layer in range(n_higher):
+            occupancy.append(_vector_matrix(occupancy[layer], occupancies[layer]))
+        positions = np.full(n_higher + 1, -1)
+        first = occupancies[0]
+        if here[k] >= 0:
+            p = first[here[k]].copy()
+        else:
+            p = np.zeros(first.shape[1])
+            for i in range(first.shape[0]):
+                for j in range(first.shape[1]):
+                    p[j] += first[i, j]
+        positions[1] = _most_likely(p)
+        for layer in range(2, n_higher + 1):
+            p = _vector_matrix(p, occupancies[layer - 1])
+            positions[layer] = _most_likely(p)
+        upper = np.zeros(0)
+        for layer in range(n_higher, 0, -1):
+            log_w = novelty_row(occupancy[layer], higher_sharpness)
+            if layer < n_higher and memberships[layer].shape[1] >= 2:
+                log_w = log_w + composed_row(memberships[layer], upper, kappa)
+            basis, frontier = bases[layer - 1], frontiers[layer - 1]
+            scale = 1.0
+            position = positions[layer]
+            if position >= 0:
+                log_w, scale = range_scaled_row(
+                    log_w, basis[position], frontier[position], log_w[position]
+                )
+            upper = desirability_row(basis, frontier, log_w, scale)
+            if layer == 1:
+                scale_one[k] = scale
+                u_one[k] = upper
+        factor[k] = composed_row(memberships[0], upper, kappa)
+    return factor, u_one, scale_one
+
+
+@njit(cache=True)
+def near_max(membership: np.ndarray, log_weights: np.ndarray, here: int) -> float:
+    """The largest finite log copy weight of the subtask the state ``here`` belongs to most
+    (its membership column >= half its peak); ``log_weights[here]`` without subtasks or when
+    no weight there is finite. membership (n, m), log_weights (n,)."""
+    n, m = membership.shape
+    if m == 0 or n != log_weights.size:
+        return log_weights[here]
+    column = 0
+    for j in range(1, m):
+        if membership[here, j] > membership[here, column]:
+            column = j
+    peak = -math.inf
+    for i in range(n):
+        peak = max(peak, membership[i, column])
+    best = -math.inf
+    for i in range(n):
+        if membership[i, column] >= 0.5 * peak and math.isfinite(log_weights[i]):
+            best = max(best, log_weights[i])
+    return best if best > -math.inf else log_weights[here]
 
 
 @njit(cache=True)
@@ -245,7 +448,8 @@ def target_desirability(
     target_frontier: np.ndarray,
     weights: np.ndarray,
     scale: float,
-    target_counts: np.ndarray,
+    counts: np.ndarray,
+    targets: np.ndarray,
     frontier_optimism: float,
     sharpness: float,
 ) -> np.ndarray:
@@ -264,7 +468,7 @@ def target_desirability(
         local: (r,) the next states' local indices, -1 where not modelled.
         target_frontier: (r,) frontier desirability at the next states.
         weights: (n,) the forager's copy weights; scale: its frontier scale s.
-        target_counts: (r,) the forager's visits to the next states.
+        counts: (n_states,) the forager's visit counts; targets: (r,) the next states.
         frontier_optimism, sharpness: kappa_opt and the base layer's beta.
     """
     r = slots.size
@@ -280,7 +484,7 @@ def target_desirability(
                     z += store[slot, j] * weights[j]
             out[i] = z + scale * target_frontier[i]
         else:
-            out[i] = frontier_optimism * scale * math.exp(-sharpness * target_counts[i])
+            out[i] = frontier_optimism * scale * math.exp(-sharpness * counts[targets[i]])
     return out
 
 
@@ -307,7 +511,8 @@ def next_state_index(
     target_frontier: np.ndarray,
     weights: np.ndarray,
     scale: float,
-    target_counts: np.ndarray,
+    counts: np.ndarray,
+    targets: np.ndarray,
     frontier_optimism: float,
     sharpness: float,
     passive_weight: float,
@@ -322,7 +527,8 @@ def next_state_index(
         target_frontier,
         weights,
         scale,
-        target_counts,
+        counts,
+        targets,
         frontier_optimism,
         sharpness,
     )

@@ -186,15 +186,16 @@ def test_target_desirability_rows_full_vector_and_frontier() -> None:
     slots = np.array([1, -1, 0])
     local = np.array([2, -1, 0])
     frontier = np.array([0.1, 0.0, 0.2])
-    counts = np.array([0.0, 2.0, 0.0])
+    counts = np.array([0.0, 0.0, 2.0, 0.0])  # per global state
+    targets = np.array([0, 2, 3])
     z = target_desirability(
-        store, slots, np.zeros(0), local, frontier, weights, 2.0, counts, 0.5, 1.5
+        store, slots, np.zeros(0), local, frontier, weights, 2.0, counts, targets, 0.5, 1.5
     )
     want = [0.2 + 0.6 + 1.2 + 2 * 0.1, 0.5 * 2.0 * math.exp(-3.0), 1.0 + 1.0 + 2 * 0.2]
     np.testing.assert_allclose(z, want, rtol=1e-14)
     full = np.array([7.0, 8.0, 9.0])
     z_full = target_desirability(
-        store, slots, full, local, frontier, weights, 2.0, counts, 0.5, 1.5
+        store, slots, full, local, frontier, weights, 2.0, counts, targets, 0.5, 1.5
     )
     np.testing.assert_allclose(z_full, [9.0 + 0.2, want[1], 7.0 + 0.4], rtol=1e-14)
     probs = np.array([0.25, 0.25, 0.5])
@@ -209,6 +210,7 @@ def test_target_desirability_rows_full_vector_and_frontier() -> None:
             weights,
             2.0,
             counts,
+            targets,
             0.5,
             1.5,
             0.0,

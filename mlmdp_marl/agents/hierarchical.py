@@ -32,6 +32,7 @@ the forager's own state), from rows of the copy basis solved on demand
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -43,15 +44,17 @@ from mlmdp_marl.experience import Experience
 from mlmdp_marl.forager_kernels import (
     LOG_TOP,
     LOW_DESIRABILITY,
-    composed_log_factor,
     copy_weight,
     copy_weights,
     draw_index,
-    layer_desirabilities,
+    higher_layers,
+    near_max,
     next_state_index,
     novelty_log_weights,
     range_scaled,
+    range_scaled_row,
     row_products,
+    row_z,
     target_desirability,
 )
 from mlmdp_marl.online import layer_desirability
@@ -61,6 +64,7 @@ __all__ = ["CONDITIONS", "HierarchicalForager", "layer_positions", "recompose"]
 CONDITIONS = ("passive", "explore", "hier", "online")
 _INT64 = np.int64
 _EMPTY = np.zeros(0)
+_NO_ROWS = np.zeros((1, 1))
 _UNBOUND = None.__class__  # no view seen yet (a sentinel no view can be)
 
 
@@ -79,7 +83,8 @@ def layer_positions(view: object, here: np.ndarray) -> list[np.ndarray]:
 
     Layer l >= 1: argmax of the soft occupancy ``p_l = p_{l-1} O_{l-1}`` (O = column-normalised
     D; ``p_1`` is the occupancy row of the forager's state, or the column sums when the state
-    is not modelled); -1 where ``p_l`` is empty or all zero.
+    is not modelled); -1 where ``p_l`` is empty or all zero. (For tools and tests; the
+    recomposition computes the same inside :func:`~mlmdp_marl.forager_kernels.higher_layers`.)
 
     Args:
         view: a library view.
@@ -106,80 +111,60 @@ def layer_positions(view: object, here: np.ndarray) -> list[np.ndarray]:
     return positions
 
 
-def _dense_z_here(model: object, here: int) -> Callable[[np.ndarray], Callable]:
-    """z_here(shift) of a layer with a dense copy basis, for the log weights given."""
-    row = np.asarray(model.copy_basis)[here]
-    frontier = float(model.frontier_desirability[here])
-
-    def bind(log_w: np.ndarray) -> Callable[[float], float]:
-        return lambda shift: float(row @ np.exp(log_w + shift)) + _scale(shift) * frontier
-
-    return bind
-
-
 def _scale(shift: float) -> float:
     return math.exp(min(shift, LOG_TOP))
 
 
+def kernel_inputs(view: object) -> tuple:
+    """The view's arrays in the form the kernels take (contiguous, one writability), built
+    once per view: (occupancies, memberships, higher copy bases, higher frontiers, M_0)."""
+    cached = _INPUTS.get(view)
+    if cached is None:
+        n_higher = len(view.layers) - 1
+
+        def own(array) -> np.ndarray:
+            return np.array(array, dtype=np.float64, order="C")
+
+        membership0 = own(view.membership[0]) if view.membership else np.zeros((0, 0))
+        cached = (
+            tuple(own(view.occupancy[layer]) for layer in range(n_higher)),
+            tuple(own(view.membership[layer]) for layer in range(n_higher)),
+            tuple(own(view.layers[layer].copy_basis) for layer in range(1, n_higher + 1)),
+            tuple(
+                own(view.layers[layer].frontier_desirability) for layer in range(1, n_higher + 1)
+            ),
+            membership0,
+        )
+        _INPUTS[view] = cached
+    return cached
+
+
+_INPUTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def higher_desirabilities(
     view: object, counts: np.ndarray, here: np.ndarray, config: ForagerConfig
-) -> tuple[list, np.ndarray]:
-    """u^l of every layer l >= 1, top-down, for K foragers (the weights form at every layer).
-
-    Layer l's copy weights: novelty of the occupancy counts ``f_l = f_{l-1} O_{l-1}`` (beta_h),
-    times the layer above's desirability spread by membership (kappa), range-scaled so the
-    forager's own state there has z ~ 1.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The higher layers for K foragers (:func:`~mlmdp_marl.forager_kernels.higher_layers`).
 
     Args:
         counts: (K, n_0) visit counts of the base layer's states.
         here: (K,) local base states (-1: not modelled).
 
     Returns:
-        (u: a list with None at layer 0 and (K, n_l) arrays above, the frontier scales at
-        layer 1, shape (K,)).
+        (the base copy weights' log factor (K, n_0), u^1 (K, n_1), layer 1's scales (K,)).
     """
-    layers = view.layers
-    occupancy = [counts]
-    for layer in range(1, len(layers)):
-        occupancy.append(
-            row_products(occupancy[-1], np.ascontiguousarray(view.occupancy[layer - 1]))
-        )
-    positions = layer_positions(view, here)
-    u: list = [None] * len(layers)
-    scale_one = np.ones(counts.shape[0])
-    for layer in range(len(layers) - 1, 0, -1):
-        model = layers[layer]
-        log_w = novelty_log_weights(occupancy[layer], config.higher_novelty_sharpness)
-        if layer + 1 < len(layers) and view.n_subtasks(layer) >= 2:
-            log_w = log_w + composed_log_factor(
-                np.ascontiguousarray(view.membership[layer]),
-                u[layer + 1],
-                config.instruction_sharpness,
-            )
-        position = positions[layer]
-        scales = np.ones(counts.shape[0])
-        for k in np.flatnonzero(position >= 0):
-            here_k = int(position[k])
-            z_here = _dense_z_here(model, here_k)(log_w[k])
-            log_w[k], scales[k] = range_scaled(log_w[k], z_here, float(log_w[k, here_k]))
-        u[layer] = layer_desirabilities(
-            np.ascontiguousarray(model.copy_basis), model.frontier_desirability, log_w, scales
-        )
-        if layer == 1:
-            scale_one = scales
-    return u, scale_one
-
-
-def near_max(view: object, log_w: np.ndarray, here: int) -> float:
-    """The largest finite log copy weight of the subtask the state ``here`` belongs to most
-    (its membership column >= half its peak); ``log_w[here]`` without subtasks."""
-    membership = view.membership[0] if view.membership else None
-    if membership is None or membership.shape[1] == 0 or membership.shape[0] != log_w.size:
-        return float(log_w[here])
-    column = membership[:, int(np.argmax(membership[here]))]
-    pool = log_w[column >= 0.5 * column.max()]
-    finite = pool[np.isfinite(pool)]
-    return float(finite.max()) if finite.size else float(log_w[here])
+    occupancies, memberships, bases, frontiers, _ = kernel_inputs(view)
+    return higher_layers(
+        np.ascontiguousarray(counts),
+        np.ascontiguousarray(here, dtype=np.int64),
+        occupancies,
+        memberships,
+        bases,
+        frontiers,
+        float(config.higher_novelty_sharpness),
+        float(config.instruction_sharpness),
+    )
 
 
 def task_log_weights(
@@ -192,10 +177,8 @@ def task_log_weights(
     log_w = novelty_log_weights(counts, base_sharpness(condition, config))
     scales = np.ones(counts.shape[0])
     if composes_weights(condition, config) and len(view.layers) >= 2 and view.n_subtasks(0) >= 2:
-        u, scales = higher_desirabilities(view, counts, here, config)
-        log_w = log_w + composed_log_factor(
-            np.ascontiguousarray(view.membership[0]), u[1], config.instruction_sharpness
-        )
+        factor, _, scales = higher_desirabilities(view, counts, here, config)
+        log_w += factor
     return log_w, scales
 
 
@@ -235,15 +218,22 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
     beta = base_sharpness(first.condition, first.config)
     log_w, higher_scales = task_log_weights(view, counts, here, first.condition, first.config)
     scales = np.ones(len(foragers))
-    inside = np.flatnonzero(here >= 0)
-    rows = basis_rows(base).rows(here[inside]) if inside.size else None
     far = [False] * len(foragers)
-    for i, k in enumerate(inside):
-        z_here = _base_z_here(base, rows[i], int(here[k]), log_w[k])
-        far[k] = z_here is None
-        if far[k]:  # the desirable copies are beyond the rows' range: solve whole
-            z_here = _solved_z_here(base, int(here[k]), log_w[k])
-        log_w[k], scales[k] = range_scaled(log_w[k], z_here, near_max(view, log_w[k], here[k]))
+    inside = np.flatnonzero(here >= 0)
+    if inside.size:
+        rows = basis_rows(base).rows(here[inside])
+        frontier = base.frontier_desirability
+        membership0 = kernel_inputs(view)[4]
+        for i, k in enumerate(inside):
+            spot = int(here[k])
+            near = near_max(membership0, log_w[k], spot)
+            if row_z(rows[i], log_w[k], 0.0, frontier[spot]) >= LOW_DESIRABILITY:
+                log_w[k], scales[k] = range_scaled_row(log_w[k], rows[i], frontier[spot], near)
+            else:  # the desirable copies may be beyond the row's range: solve z whole
+                far[k] = True
+                log_w[k], scales[k] = range_scaled(
+                    log_w[k], _solved_z_here(base, spot, log_w[k]), near
+                )
     offsets = log_w + beta * counts
     weights = copy_weights(offsets, counts, beta)
     for k, forager in enumerate(foragers):
@@ -252,15 +242,6 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
         forager._scale = float(scales[k])
         forager._higher_scale = float(higher_scales[k])
         forager._full_z = None if far[k] else _EMPTY  # None: solve Z w before reading it
-
-
-def _base_z_here(base: object, row: np.ndarray, here: int, log_w: np.ndarray):
-    """z_here(shift) from the copy-basis row at ``here``, or None if z there underflows at
-    shift 0 (below ``LOW_DESIRABILITY``: the row's far entries, stored as 0, may matter)."""
-    frontier = float(base.frontier_desirability[here])
-    if float(row @ np.exp(log_w)) + frontier < LOW_DESIRABILITY:
-        return None
-    return lambda shift: float(row @ np.exp(log_w + shift)) + _scale(shift) * frontier
 
 
 def solved_desirability(base: object, weights: np.ndarray, scale: float) -> np.ndarray:
@@ -320,6 +301,13 @@ class HierarchicalForager:
         self._beta = base_sharpness(condition, config)
         self._mixture = config.hierarchy == "mixture" and condition in ("hier", "online")
         self._shared = config.count_scope == "shared" and self._beta > 0.0
+        self._passive = condition == "passive"
+        self._interval = config.higher_interval
+        self._alpha = float(config.passive_weight)
+        self._tables: dict | None = None
+        self._basis: object = None
+        self._optimism = 1.0
+        self._counts_read = self.counts
         self._version = -1
         self._since_refresh = 0
         self._here = 0
@@ -333,6 +321,7 @@ class HierarchicalForager:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_view"] = _UNBOUND  # a view holds factorisations, which do not pickle
+        state["_tables"] = state["_basis"] = None
         return state
 
     # ------------------------------------------------------------------ contract
@@ -341,10 +330,12 @@ class HierarchicalForager:
         state = self._state(observation, "observation")
         if view is not self._view:
             self._bind(view)
-        table = state_table(view, state)
-        if self.condition == "passive":
+        table = self._tables.get(state) if self._tables is not None else None
+        if table is None:
+            table = state_table(view, state)
+        if self._passive:
             return table.actions[draw_index(table.probs, self.rng.random())]
-        if view.version != self._version or self._since_refresh >= self.config.higher_interval:
+        if view.version != self._version or self._since_refresh >= self._interval:
             recompose(view, [self], [state])
         elif self._shared and self._weights.size:
             self._follow_shared_counts(view)
@@ -352,19 +343,21 @@ class HierarchicalForager:
             from mlmdp_marl.agents.mixture import mixture_choice
 
             return table.actions[mixture_choice(self, view, table, self._targets_z(view, table))]
+        full = self._full_z
         index = next_state_index(
             table.probs,
-            row_store(view),
+            self._basis.store if self._basis is not None else _NO_ROWS,
             table.slots,
-            self._full(view),
+            full if full is not None else self._full(view),
             table.local,
             table.frontier,
             self._weights,
             self._scale,
-            self._count_source(view)[table.targets],
-            view.config.frontier_optimism,
+            self._counts_read,
+            table.targets,
+            self._optimism,
             self._beta,
-            self.config.passive_weight,
+            self._alpha,
             self.rng.random(),
         )
         return table.actions[index]
@@ -435,7 +428,8 @@ class HierarchicalForager:
             table.frontier,
             self._weights,
             self._scale,
-            self._count_source(view)[table.targets],
+            self._count_source(view),
+            table.targets,
             view.config.frontier_optimism,
             self._beta,
         )
@@ -495,6 +489,11 @@ class HierarchicalForager:
                 f"view has {view.n_states} states; {self.agent_id} has {self.n_states}"
             )
         self._view = view
+        base = view.layers[0] if view.layers else None
+        self._tables = base._cache.setdefault("state_tables", {}) if base is not None else None
+        self._basis = basis_rows(base) if base is not None else None
+        self._optimism = float(view.config.frontier_optimism)
+        self._counts_read = self._count_source(view)
 
 
 def recompose_due(view: object, foragers: Sequence[HierarchicalForager], observations) -> int:

@@ -86,10 +86,10 @@ def activate(forager: object, view: object, subtask: int) -> None:
     base, higher = view.layers[0], view.layers[1]
     counts = forager._count_source(view)[base.states][None, :]
     here = np.array([view.local_index[forager._here]], dtype=np.int64)
-    u, scales = higher_desirabilities(view, counts, here, forager.config)
+    _, u_one, scales = higher_desirabilities(view, counts, here, forager.config)
     passive = np.asarray(higher.interior_dynamics)[subtask]
     frontier = higher.frontier_mass[subtask] * view.config.frontier_optimism * scales[0]
-    weights = np.concatenate([passive * u[1][0], [frontier]])
+    weights = np.concatenate([passive * u_one[0], [frontier]])
     total = weights.sum()
     controlled = weights / total if total > 0 else np.append(passive, higher.frontier_mass[subtask])
     instruction = forager.config.instruction_scale * (controlled[:-1] - passive)
