@@ -380,15 +380,24 @@ class SharedTaskLibrary:
                 for experience in pending[agent]:
                     changed |= self._learn_map(experience, None)
                 continue
-            finder = agent if visit is None else None  # whose discoveries new states are
             for experience in pending[agent]:
                 state, state_next, _ = experience  # ints (record queues them so)
                 if visit is not None:
                     for found in visit(agent, state, state_next):
                         self._discover(agent, found)
-                if not (is_seen[state] and is_seen[state_next]):
-                    changed |= self._learn_map(experience, finder)
-                self._count_visit(agent, state_next)
+                if is_seen[state] and is_seen[state_next]:
+                    self._count_visit(agent, state_next)  # nothing new to the library
+                else:
+                    changed |= self._apply(agent, experience)
+        return changed
+
+    def _apply(self, agent: str, experience: Experience) -> bool:
+        """A full member's record with a state new to the library: the new states join the
+        map (discoveries of ``agent`` unless the rule counts first visits), then the visit of
+        ``state_next`` is counted; True if the map grew."""
+        finder = None if self._birth.first_visits else agent
+        changed = self._learn_map(experience, finder)
+        self._count_visit(agent, int(experience.state_next))
         return changed
 
     def _learn_map(self, experience: Experience, finder: str | None) -> bool:
