@@ -3,7 +3,7 @@
 One process times, interleaved in rounds (best round kept):
 
 * ``online`` (HierarchicalForager, ``OnlineConfig()`` defaults: the weights form),
-* ``online`` with ``OnlineConfig(hierarchy="mixture")``,
+* ``online`` with ``split_settings({"hierarchy": "mixture"})``,
 * ``q_count`` (the count-bonus Q-learner),
 
 each a single forager on the 20-room corridor (519 states), ``--steps`` steps (default 50,000)
@@ -56,8 +56,8 @@ sys.path.insert(0, str(_ROOT))
 import numpy as np  # noqa: E402
 from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
 
+from mlmdp_marl.agents import split_settings  # noqa: E402
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers  # noqa: E402
-from mlmdp_marl.online import OnlineConfig  # noqa: E402
 
 OUT = _HERE / "agents.json"
 N_ROOMS = 20
@@ -67,9 +67,9 @@ TARGET_RATE = 10_000.0  # agent-steps per second
 FIG4 = _ROOT / "mlmdp_marl" / "experiments" / "fig4.py"
 
 CASES = {
-    "hierarchical (weights)": ("online", lambda: OnlineConfig()),
-    "hierarchical (mixture)": ("online", lambda: OnlineConfig(hierarchy="mixture")),
-    "q_count": ("q_count", lambda: None),
+    "hierarchical (weights)": ("online", lambda: split_settings({})),
+    "hierarchical (mixture)": ("online", lambda: split_settings({"hierarchy": "mixture"})),
+    "q_count": ("q_count", lambda: (None, None)),
 }
 
 # Functions whose cumulative cProfile time is reported by name (whatever module holds them).
@@ -98,13 +98,16 @@ PROFILE_NAMES = (
 )
 
 
-def build(kind: str, config: OnlineConfig | None, steps: int):
+def build(kind: str, configs: tuple, steps: int):
     env = make_env(n_agents=1, max_cycles=steps, n_rooms=N_ROOMS)
-    foragers, libraries = make_foragers(kind, env, SEED, config=config, library="shared")
+    config, behaviour = configs
+    foragers, libraries = make_foragers(
+        kind, env, SEED, config=config, forager_config=behaviour, library="shared"
+    )
     return env, foragers, libraries
 
 
-def timed_run(kind: str, config: OnlineConfig | None, steps: int) -> dict:
+def timed_run(kind: str, config: tuple, steps: int) -> dict:
     """One ``play_foragers`` run of ``steps`` steps, construction excluded, growth included."""
     env, foragers, libraries = build(kind, config, steps)
     wall, cpu = time.perf_counter(), time.process_time()
@@ -119,7 +122,7 @@ def timed_run(kind: str, config: OnlineConfig | None, steps: int) -> dict:
     }
 
 
-def instrumented_run(kind: str, config: OnlineConfig | None, steps: int) -> dict:
+def instrumented_run(kind: str, config: tuple, steps: int) -> dict:
     """The ``play_foragers`` loop (one forager) with the time of each call accumulated."""
     env, foragers, libraries = build(kind, config, steps)
     (agent,) = sorted(foragers)
@@ -171,7 +174,7 @@ def instrumented_run(kind: str, config: OnlineConfig | None, steps: int) -> dict
     }
 
 
-def profile_run(kind: str, config: OnlineConfig | None, steps: int, top: int = 15) -> dict:
+def profile_run(kind: str, config: tuple, steps: int, top: int = 15) -> dict:
     env, foragers, libraries = build(kind, config, steps)
     profiler = cProfile.Profile()
     profiler.enable()

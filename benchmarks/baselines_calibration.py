@@ -36,10 +36,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from envs import GridLayout, grid_foraging_v0, rooms_foraging_v0  # noqa: E402
-from mlmdp_marl.experiments.loop import play  # noqa: E402
 from mlmdp_marl.agents.qlearning import QLearningForager  # noqa: E402
 from mlmdp_marl.agents.random_walker import RandomWalker  # noqa: E402
 from mlmdp_marl.agents.sweeper import SweeperForager  # noqa: E402
+from mlmdp_marl.experiments.loop import play  # noqa: E402
 
 STEPS = 50_000
 TUNING_SEEDS = (100, 101, 102)

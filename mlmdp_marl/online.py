@@ -67,12 +67,15 @@ def _is_whole(value: object) -> bool:
 
 @dataclass(frozen=True)
 class OnlineConfig:
-    """Settings of the online hierarchy and of the foragers that use it (spec F.8, I.4).
+    """Settings of the online hierarchy a library grows: its model, subtask discovery, schedule.
 
-    The defaults are the weights-form settings tuned on env seeds 100-102 of the 20-room task
-    (docs/RESULTS.md; two rounds): r_i = -1, alpha_p = 0, kappa = 20, beta_h = 300, c_h = 3,
-    beta_f = 3.
-    The spec's proposals (r_i = -0.1, alpha_p = 1/8, kappa = 10, beta_h = 10) reach about half
+    How a forager behaves on it (novelty and instruction sharpness, its recomposition
+    interval, count scope, the mixture form's weights) is its own
+    :class:`mlmdp_marl.agents.ForagerConfig`; :func:`mlmdp_marl.agents.split_settings` routes
+    a flat dict of settings to the two. The defaults are the weights-form settings tuned on env
+    seeds 100-102 of the 20-room task (docs/RESULTS.md; two rounds): r_i = -1, c_h = 3 here,
+    alpha_p = 0, kappa = 20, beta_h = 300, beta_f = 3 for the forager. The proposals of our
+    first specification (r_i = -0.1, alpha_p = 1/8, kappa = 10, beta_h = 10) reach about half
     the goals; :data:`SPEC_DEFAULTS` holds them.
 
     Attributes:
@@ -81,16 +84,10 @@ class OnlineConfig:
         boundary_mass: eps_b, the passive mass of each virtual copy (E11).
         access_scale: alpha in ``P_t = alpha D / max D`` (E19, E.2).
         genesis_factors: k^l for layers 0 .. L-2; the hierarchy has ``len + 1`` layers.
-        hierarchy: "weights" (the higher layer's desirability multiplies the lower copy weights,
-            spec I.4), "mixture" (the paper's Eq. 2 third component, E23) or "none".
+        mixture_basis: also solve the subtask basis Z_T of layer 0, which foragers in the
+            mixture form (the paper's Eq. 2) read; the weights form does not need it.
         higher_reward: "constant" (``-higher_cost`` per higher step) or "accumulated" (E16).
         higher_cost: c_h of the constant higher-layer reward.
-        novelty_sharpness: beta_f of (E22) at layer 0.
-        higher_novelty_sharpness: beta_h of the copy weights at layers >= 1.
-        instruction_sharpness: kappa of the weights form.
-        passive_weight: alpha_p, the passive share of the weights-form behaviour.
-        mixture_weights: (alpha_1, alpha_2, alpha_3) of Eq. 2 for the mixture form.
-        instruction_scale: beta_r of (E17).
         frontier_optimism: kappa_opt, desirability of unseen states relative to a copy.
         refresh_interval: least steps between rebuilds of layer 0 when new states wait (T_solve).
         refresh_growth: a rebuild waits until the seen states exceed the modelled ones by this
@@ -123,9 +120,9 @@ class OnlineConfig:
             map-only members, ``SharedTaskLibrary.join(agent, map_only=True)``, a forager
             grows its own hierarchy on a map learned from everyone). With one forager (and no
             map-only member) all five are the same, bit for bit.
-        higher_interval: a forager's steps between recomputations of its composed task (T_hl).
+        higher_interval: with a ``buffer_size``, library steps between re-estimates of the
+            higher layers from the buffer.
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
-        count_scope: "agent" (each forager's own visit counts) or "shared" (summed).
     """
 
     state_reward: float = -1.0
@@ -133,15 +130,9 @@ class OnlineConfig:
     boundary_mass: float = 0.05
     access_scale: float = 0.05
     genesis_factors: tuple[int, ...] = (25, 5)
-    hierarchy: str = "weights"
+    mixture_basis: bool = False
     higher_reward: str = "constant"
     higher_cost: float = 3.0
-    novelty_sharpness: float = 3.0
-    higher_novelty_sharpness: float = 300.0
-    instruction_sharpness: float = 20.0
-    passive_weight: float = 0.0
-    mixture_weights: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
-    instruction_scale: float = 10.0
     frontier_optimism: float = 1.0
     refresh_interval: int = 10
     refresh_growth: float = 0.0
@@ -154,7 +145,6 @@ class OnlineConfig:
     birth_scope: str = "library"
     higher_interval: int = 10
     buffer_size: int | None = None
-    count_scope: str = "agent"
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -173,37 +163,13 @@ class OnlineConfig:
             raise ValueError(f"access_scale must lie in (0, 1]; got {self.access_scale!r}")
         if not np.isfinite(self.state_reward) or self.state_reward > 0:
             raise ValueError(f"state_reward must be finite and <= 0; got {self.state_reward!r}")
-        for name in (
-            "novelty_sharpness",
-            "higher_novelty_sharpness",
-            "instruction_sharpness",
-            "instruction_scale",
-        ):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value < 0:
-                raise ValueError(f"{name} must be finite and >= 0; got {value!r}")
-        if not 0 <= self.passive_weight <= 1:
-            raise ValueError(f"passive_weight must lie in [0, 1]; got {self.passive_weight!r}")
-        weights = np.asarray(self.mixture_weights, dtype=float)
-        if (
-            weights.shape != (3,)
-            or not np.all(np.isfinite(weights))
-            or np.any(weights < 0)
-            or weights.sum() <= 0
-        ):
-            raise ValueError(
-                f"mixture_weights must be 3 non-negative numbers, not all 0; got "
-                f"{self.mixture_weights!r}"
-            )
         factors = tuple(self.genesis_factors)
         if not factors or any(not _is_whole(k) or k < 1 for k in factors):
             raise ValueError(f"genesis_factors must be integers >= 1; got {factors!r}")
         object.__setattr__(self, "genesis_factors", tuple(int(k) for k in factors))
-        object.__setattr__(self, "mixture_weights", tuple(float(w) for w in weights))
-        if self.hierarchy not in ("weights", "mixture", "none"):
-            raise ValueError(
-                f"hierarchy must be 'weights', 'mixture' or 'none'; got {self.hierarchy!r}"
-            )
+        if not isinstance(self.mixture_basis, (bool, np.bool_)):
+            raise ValueError(f"mixture_basis must be a bool; got {self.mixture_basis!r}")
+        object.__setattr__(self, "mixture_basis", bool(self.mixture_basis))
         if self.higher_reward not in ("constant", "accumulated"):
             raise ValueError(
                 f"higher_reward must be 'constant' or 'accumulated'; got {self.higher_reward!r}"
@@ -213,8 +179,6 @@ class OnlineConfig:
                 "birth_scope must be 'library', 'creator', 'creator_block', 'forager' or "
                 f"'visits'; got {self.birth_scope!r}"
             )
-        if self.count_scope not in ("agent", "shared"):
-            raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")
         for name in ("nmf_threshold", "nmf_tolerance"):
             value = getattr(self, name)
             if (

@@ -546,7 +546,7 @@ class SharedTaskLibrary:
         self._last_higher = self._step
         base_factors = self._factors[0]
         self._provenance.set_main(self._layers[0], base_factors)
-        if cfg.hierarchy == "mixture" and base_factors is not None and base_factors.n_subtasks:
+        if cfg.mixture_basis and base_factors is not None and base_factors.n_subtasks:
             self._subtask_basis = read_only(subtask_basis(self._layers[0], base_factors, cfg))
 
     def _grown(self, layer: int, model: LayerModel, n_subtasks: int) -> FactorPair:

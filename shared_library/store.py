@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse as sp
 
+from mlmdp_marl.agents.config import split_settings
 from mlmdp_marl.online import FactorPair, OnlineConfig, build_base_layer
 
 if TYPE_CHECKING:
@@ -177,8 +178,14 @@ def load(
     name = repr(os.fspath(path))
     header, payload = _read(path, name)
     try:
-        saved_config = OnlineConfig.from_dict(header["config"])
-    except (TypeError, ValueError) as error:
+        saved = header["config"]
+        if header.get("schema_version", 0) < 3:  # the combined settings of library and foragers
+            saved_config = split_settings(
+                {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+            )[0]
+        else:
+            saved_config = OnlineConfig.from_dict(saved)
+    except (TypeError, ValueError, AttributeError) as error:
         raise ValueError(f"{name} holds an invalid config: {error}") from error
     if config is not None and config != saved_config:
         raise ValueError(

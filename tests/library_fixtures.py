@@ -15,12 +15,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from envs import corridor_v0, rooms_foraging_v0
+from mlmdp_marl.agents import split_settings
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.online import OnlineConfig
 
 __all__ = [
     "MAGIC",
     "MIXTURE",
+    "MIXTURE_FORAGER",
     "SMALL_CONFIG",
     "assert_snapshots_equal",
     "env_tables",
@@ -38,15 +40,18 @@ MAGIC = b"MLMDPLIB"
 
 # A config that grows a three-layer hierarchy within a few dozen steps on a 39-state env.
 SMALL_CONFIG = OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, nmf_interval_max=80)
-# The same in the paper's mixture form (Eq. 2) with accumulated higher-layer rewards.
-MIXTURE = OnlineConfig(
-    genesis_factors=(3, 2),
-    nmf_interval=20,
-    nmf_interval_max=80,
-    hierarchy="mixture",
-    higher_reward="accumulated",
-    novelty_sharpness=1.0,
-    state_reward=-0.1,
+# The same in the paper's mixture form (Eq. 2) with accumulated higher-layer rewards: the
+# library's part and the foragers' part.
+MIXTURE, MIXTURE_FORAGER = split_settings(
+    {
+        "genesis_factors": (3, 2),
+        "nmf_interval": 20,
+        "nmf_interval_max": 80,
+        "hierarchy": "mixture",
+        "higher_reward": "accumulated",
+        "novelty_sharpness": 1.0,
+        "state_reward": -0.1,
+    }
 )
 
 

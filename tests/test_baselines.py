@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from envs import GridLayout, grid_foraging_v0, rooms_foraging_v0
-from mlmdp_marl.experiments.loop import play
 from mlmdp_marl.agents.base import Forager
 from mlmdp_marl.agents.qlearning import QLearningForager, boltzmann_probabilities
 from mlmdp_marl.agents.random_walker import RandomWalker
 from mlmdp_marl.agents.sweeper import SweeperForager
+from mlmdp_marl.experiments.loop import play
 
 AGENT = "forager_0"
 

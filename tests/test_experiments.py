@@ -154,7 +154,7 @@ def test_fig3_quick_grows_subtasks_and_reaches_further_with_exploration(tmp_path
 
 
 def test_online_config_round_trips_through_a_dict():
-    config = OnlineConfig(genesis_factors=(4, 4, 4), hierarchy="mixture", buffer_size=100)
+    config = OnlineConfig(genesis_factors=(4, 4, 4), mixture_basis=True, buffer_size=100)
     assert OnlineConfig.from_dict(config.to_dict()) == config
     with pytest.raises(ValueError, match="unknown OnlineConfig fields"):
         OnlineConfig.from_dict({"bogus": 1})

@@ -14,7 +14,7 @@ from library_fixtures import (
     run_loop,
 )
 
-from mlmdp_marl.agents import HierarchicalForager
+from mlmdp_marl.agents import HierarchicalForager, split_settings
 from mlmdp_marl.agents.hierarchical import CONDITIONS
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.experiments.episodes import make_foragers, play_foragers
@@ -40,8 +40,8 @@ def grown():
 @pytest.mark.parametrize("form", ["weights", "mixture"])
 def test_actions_are_valid_and_follow_the_passive_support(condition, form) -> None:
     env = rooms_env(n_agents=3)
-    config = OnlineConfig(genesis_factors=(3, 2), hierarchy=form)
-    foragers, libraries = make_foragers(condition, env, 5, config=config)
+    config, behaviour = split_settings({"genesis_factors": (3, 2), "hierarchy": form})
+    foragers, libraries = make_foragers(condition, env, 5, config=config, forager_config=behaviour)
     passive, moves, agents = env_tables(env)
     observations, _ = env.reset(seed=5)
     positions = {a: int(observations[a]) for a in agents}

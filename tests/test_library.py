@@ -15,6 +15,7 @@ from library_fixtures import (
     snapshot,
 )
 
+from mlmdp_marl.agents import split_settings
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.experiments.episodes import make_foragers, play_foragers
 from mlmdp_marl.online import OnlineConfig
@@ -328,8 +329,8 @@ def test_newcomer_in_play_foragers_records_nothing_before_joining() -> None:
 @pytest.mark.parametrize("scope", ["agent", "shared"])
 def test_shared_counts_sum_every_foragers_visits(scope) -> None:
     env = rooms_env(n_agents=3)
-    config = OnlineConfig(genesis_factors=(3, 2), count_scope=scope)
-    foragers, libraries = make_foragers("online", env, 8, config=config)
+    config, behaviour = split_settings({"genesis_factors": (3, 2), "count_scope": scope})
+    foragers, libraries = make_foragers("online", env, 8, config=config, forager_config=behaviour)
     observations, _ = env.reset(seed=8)
     run_loop(env, foragers, libraries, observations, 100)
     total = sum(foragers[a].counts for a in AGENTS)
@@ -343,8 +344,10 @@ def test_count_scope_changes_the_behaviour() -> None:
     logs = []
     for scope in ("agent", "shared"):
         env = rooms_env(n_agents=3)
-        config = OnlineConfig(genesis_factors=(3, 2), count_scope=scope)
-        foragers, libraries = make_foragers("explore", env, 8, config=config)
+        config, behaviour = split_settings({"genesis_factors": (3, 2), "count_scope": scope})
+        foragers, libraries = make_foragers(
+            "explore", env, 8, config=config, forager_config=behaviour
+        )
         observations, _ = env.reset(seed=8)
         log, _ = run_loop(env, foragers, libraries, observations, 100)
         logs.append(log)
@@ -398,7 +401,7 @@ def frozen_arrays(view) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("form", ["weights", "mixture"])
 def test_view_arrays_are_read_only(tables, stream, form) -> None:
-    config = OnlineConfig(genesis_factors=(3, 2), hierarchy=form)
+    config = OnlineConfig(genesis_factors=(3, 2), mixture_basis=form == "mixture")
     library = new_library(tables, config)
     feed(library, stream[:100])
     view = library.view()

@@ -41,10 +41,8 @@ ROOT = os.path.dirname(TESTS)
 
 CONFIGS = {
     "weights": SMALL_CONFIG,
-    "mixture": OnlineConfig(genesis_factors=(3, 2), hierarchy="mixture", nmf_interval=20),
-    "shared-accumulated": OnlineConfig(
-        genesis_factors=(4, 2, 2), count_scope="shared", higher_reward="accumulated"
-    ),
+    "mixture": OnlineConfig(genesis_factors=(3, 2), mixture_basis=True, nmf_interval=20),
+    "shared-accumulated": OnlineConfig(genesis_factors=(4, 2, 2), higher_reward="accumulated"),
     "forager-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="forager"),
     "creator-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="creator"),
     "creator-block-births": OnlineConfig(
@@ -319,7 +317,7 @@ def test_a_malformed_header_is_rejected_with_value_error(tmp_path, tables, saved
     [
         OnlineConfig(genesis_factors=(3, 3)),
         OnlineConfig(genesis_factors=(3, 2), buffer_size=500),
-        OnlineConfig(genesis_factors=(3, 2), hierarchy="mixture"),
+        OnlineConfig(genesis_factors=(3, 2), mixture_basis=True),
         OnlineConfig(genesis_factors=(3, 2), temperature=2.0),
     ],
 )

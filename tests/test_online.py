@@ -11,6 +11,8 @@ from library_fixtures import env_tables, feed, random_walk_stream, rooms_env
 
 from envs.layout import GridLayout
 from mlmdp_marl import LMDP
+from mlmdp_marl.agents import ForagerConfig, split_settings
+from mlmdp_marl.forager_kernels import controlled_row, novelty_row
 from mlmdp_marl.hierarchy import augment_layer, first_exit_flows, higher_layer_lmdp
 from mlmdp_marl.online import (
     BIRTH_BOOST,
@@ -26,7 +28,6 @@ from mlmdp_marl.online import (
     refine_factors,
     subtask_basis,
 )
-from mlmdp_marl.policies import controlled_row, novelty_log_weights
 from shared_library import SharedTaskLibrary
 
 
@@ -288,7 +289,9 @@ def exploration_row(counts, state, sharpness=3.0, seen=None):
     P = corridor_passive(n)
     seen = np.arange(n) if seen is None else np.asarray(seen)
     model = build_base_layer(P, seen, OnlineConfig())
-    z = layer_desirability(model, np.exp(novelty_log_weights(np.asarray(counts)[seen], sharpness)))
+    z = layer_desirability(
+        model, np.exp(novelty_row(np.asarray(counts, dtype=float)[seen], sharpness))
+    )
     lo, hi = P.indptr[state], P.indptr[state + 1]
     targets = P.indices[lo:hi]
     local = {int(s): i for i, s in enumerate(seen)}
@@ -323,7 +326,7 @@ def test_forager_exploration_sign_through_the_library() -> None:
 
     env = corridor_v0.parallel_env(n_states=10)
     passive, moves, _ = env_tables(env)
-    cfg = OnlineConfig(count_scope="shared", genesis_factors=(25, 5), refresh_interval=1)
+    cfg = OnlineConfig(genesis_factors=(25, 5), refresh_interval=1)
     library = SharedTaskLibrary(passive, moves, cfg, agents=["forager_0"])
     for state in range(10):  # visits 10, 9, ..., 1 from left to right
         for _ in range(10 - state):
@@ -416,24 +419,14 @@ GOOD = OnlineConfig()
         ("access_scale", float("nan")),
         ("state_reward", 0.5),
         ("state_reward", float("-inf")),
-        ("novelty_sharpness", -1.0),
-        ("higher_novelty_sharpness", float("nan")),
         ("birth_boost", 0.5),
         ("birth_boost", float("inf")),
         ("birth_boost", True),
-        ("instruction_sharpness", float("inf")),
-        ("instruction_scale", -0.5),
-        ("passive_weight", 1.5),
-        ("passive_weight", -0.1),
-        ("mixture_weights", (1.0, 1.0)),
-        ("mixture_weights", (0.0, 0.0, 0.0)),
-        ("mixture_weights", (1.0, -1.0, 1.0)),
         ("genesis_factors", (0, 5)),
         ("genesis_factors", (2.5,)),
         ("genesis_factors", (True, 3)),
-        ("hierarchy", "flat"),
         ("higher_reward", "expected"),
-        ("count_scope", "global"),
+        ("mixture_basis", "yes"),
         ("refresh_growth", -1.0),
         ("refresh_interval", 0),
         ("nmf_interval", 2.5),
@@ -457,8 +450,6 @@ def test_online_config_rejects_bad_values_naming_the_field(field, value) -> None
         ("genesis_factors", (float("inf"),)),
         ("nmf_interval", float("nan")),
         ("buffer_size", True),
-        ("mixture_weights", (float("nan"), 1.0, 1.0)),
-        ("mixture_weights", (float("inf"), 1.0, 1.0)),
     ],
 )
 def test_online_config_rejects_non_finite_and_bool_values(field, value) -> None:
@@ -466,10 +457,55 @@ def test_online_config_rejects_non_finite_and_bool_values(field, value) -> None:
         OnlineConfig(**{field: value})
 
 
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("novelty_sharpness", -1.0),
+        ("higher_novelty_sharpness", float("nan")),
+        ("instruction_sharpness", float("inf")),
+        ("instruction_scale", -0.5),
+        ("passive_weight", 1.5),
+        ("passive_weight", -0.1),
+        ("passive_weight", True),
+        ("mixture_weights", (1.0, 1.0)),
+        ("mixture_weights", (0.0, 0.0, 0.0)),
+        ("mixture_weights", (1.0, -1.0, 1.0)),
+        ("mixture_weights", (float("nan"), 1.0, 1.0)),
+        ("mixture_weights", (float("inf"), 1.0, 1.0)),
+        ("mixture_weights", "abc"),
+        ("hierarchy", "flat"),
+        ("count_scope", "global"),
+        ("recompose_interval", -3),
+        ("recompose_interval", 2.5),
+        ("recompose_interval", True),
+    ],
+)
+def test_forager_config_rejects_bad_values_naming_the_field(field, value) -> None:
+    with pytest.raises(ValueError, match=field):
+        ForagerConfig(**{field: value})
+
+
+def test_forager_config_round_trips_and_settings_split_by_field() -> None:
+    behaviour = ForagerConfig(mixture_weights=[1, 2, 3], recompose_interval=4.0)
+    assert behaviour.mixture_weights == (1.0, 2.0, 3.0) and behaviour.recompose_interval == 4
+    assert ForagerConfig.from_dict(behaviour.to_dict()) == behaviour
+    with pytest.raises(ValueError, match="bogus"):
+        ForagerConfig.from_dict({"bogus": 1})
+    library, forager = split_settings(
+        {"state_reward": -0.3, "novelty_sharpness": 100.0, "hierarchy": "mixture"}
+    )
+    assert library == OnlineConfig(state_reward=-0.3, mixture_basis=True)
+    assert forager == ForagerConfig(novelty_sharpness=100.0, hierarchy="mixture")
+    # a schema-2 style flat dict: higher_interval was both the library's and the forager's
+    library, forager = split_settings({"higher_interval": 7})
+    assert library.higher_interval == 7 and forager.recompose_interval == 7
+    with pytest.raises(ValueError, match="bogus"):
+        split_settings({"bogus": 1})
+
+
 def test_online_config_round_trips_and_normalises() -> None:
-    cfg = OnlineConfig(genesis_factors=[4, 4, 4], mixture_weights=[1, 2, 3], buffer_size=500)
+    cfg = OnlineConfig(genesis_factors=[4, 4, 4], buffer_size=500)
     assert cfg.genesis_factors == (4, 4, 4) and cfg.n_layers == 4
-    assert cfg.mixture_weights == (1.0, 2.0, 3.0)
     assert OnlineConfig.from_dict(cfg.to_dict()) == cfg
     assert OnlineConfig.from_dict(GOOD.to_dict()) == GOOD
     with pytest.raises(ValueError, match="bogus"):

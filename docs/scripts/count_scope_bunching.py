@@ -17,15 +17,17 @@ import sys
 
 import numpy as np
 
+from mlmdp_marl.agents import split_settings
 from mlmdp_marl.experiments.episodes import make_env, make_foragers
 from mlmdp_marl.experiments.runner import spawn_seeds
-from mlmdp_marl.online import OnlineConfig
 
 
 def run(seed: int, scope: str, steps: int, goal_mode: str, k: int) -> tuple[float, float, int]:
     env = make_env(n_agents=k, max_cycles=steps, n_rooms=20, goal_mode=goal_mode)
-    config = OnlineConfig(count_scope=scope)
-    foragers, libraries = make_foragers("online", env, seed, config=config, library="shared")
+    config, behaviour = split_settings({"count_scope": scope})
+    foragers, libraries = make_foragers(
+        "online", env, seed, config=config, forager_config=behaviour, library="shared"
+    )
     library = next(iter(libraries.values()))
     observations, _ = env.reset(seed=seed)
     agents = sorted(foragers)

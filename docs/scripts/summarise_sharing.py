@@ -32,9 +32,10 @@ def describe(folder: str, earlier: str | None = None) -> None:
     shared = next((c for suffix in ("-shared", "-map") for c in own if c.endswith(suffix)), own[0])
     baselines = [c for c in conditions if c != shared]
     newcomer = config.get("newcomer_at")
+    scope = config.get("forager_config", config["config"])["count_scope"]
     print(
         f"== {folder}: K = {config['n_agents']}, goal mode {config['goal_mode']}, count scope "
-        f"{config['config']['count_scope']}, {config['steps']} steps, "
+        f"{scope}, {config['steps']} steps, "
         f"{len({r['seed'] for r in rows})} seeds"
     )
     if newcomer:

@@ -1,4 +1,4 @@
-"""Tuning loop: one forager on the rooms task, an OnlineConfig given as JSON (docs/RESULTS.md).
+"""Tuning loop: one forager on the rooms task, its settings given as JSON (docs/RESULTS.md).
 
 Usage::
 
@@ -16,16 +16,19 @@ import time
 import numpy as np
 
 from envs import rooms_foraging_v0
+from mlmdp_marl.agents import split_settings
 from mlmdp_marl.agents.hierarchical import HierarchicalForager
-from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
 
-def run(config: OnlineConfig, condition: str, seed: int, steps: int, n_rooms: int = 20):
+def run(settings: dict, condition: str, seed: int, steps: int, n_rooms: int = 20):
+    config, behaviour = split_settings(settings)
     env = rooms_foraging_v0.parallel_env(n_rooms=n_rooms, n_agents=1, max_cycles=steps)
     library = SharedTaskLibrary.from_env(env, config)
     n_states = env.unwrapped.layout.n_states
-    agent = HierarchicalForager("forager_0", n_states, condition=condition, rng=seed + 1000)
+    agent = HierarchicalForager(
+        "forager_0", n_states, condition=condition, config=behaviour, rng=seed + 1000
+    )
     observations, _ = env.reset(seed=seed)
     goals, complete, started = 0, None, time.time()
     for step in range(steps):
@@ -48,8 +51,7 @@ def main() -> None:
     settings, condition, steps = json.loads(sys.argv[1]), sys.argv[2], int(sys.argv[3])
     seeds = [int(x) for x in sys.argv[4].split(",")]
     n_rooms = int(sys.argv[5]) if len(sys.argv) > 5 else 20
-    config = OnlineConfig(**settings)
-    results = [run(config, condition, seed, steps, n_rooms) for seed in seeds]
+    results = [run(settings, condition, seed, steps, n_rooms) for seed in seeds]
     goals = np.array([r[0] for r in results])
     sem = goals.std(ddof=1) / np.sqrt(goals.size) if goals.size > 1 else 0.0
     print(

@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["ForagerConfig", "FORAGER_FIELDS"]
+__all__ = ["ForagerConfig", "FORAGER_FIELDS", "split_settings"]
 
 
 def _number(value: object) -> bool:
@@ -33,7 +33,7 @@ class ForagerConfig:
             "none".
         mixture_weights: (alpha_1, alpha_2, alpha_3) of Eq. 2 for the mixture form.
         instruction_scale: beta_r of the instruction (E17), mixture form.
-        higher_interval: own steps between recompositions of the forager's task (T_hl).
+        recompose_interval: own steps between recompositions of the forager's task (T_hl).
         count_scope: "agent" (its own visit counts) or "shared" (the library's, summed over
             its foragers).
     """
@@ -45,7 +45,7 @@ class ForagerConfig:
     hierarchy: str = "weights"
     mixture_weights: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
     instruction_scale: float = 10.0
-    higher_interval: int = 10
+    recompose_interval: int = 10
     count_scope: str = "agent"
 
     def __post_init__(self) -> None:
@@ -79,15 +79,15 @@ class ForagerConfig:
             raise ValueError(
                 f"hierarchy must be 'weights', 'mixture' or 'none'; got {self.hierarchy!r}"
             )
-        interval = self.higher_interval
+        interval = self.recompose_interval
         if (
             not _number(interval)
             or not np.isfinite(interval)
             or interval != int(interval)
             or interval < 1
         ):
-            raise ValueError(f"higher_interval must be an integer >= 1; got {interval!r}")
-        object.__setattr__(self, "higher_interval", int(interval))
+            raise ValueError(f"recompose_interval must be an integer >= 1; got {interval!r}")
+        object.__setattr__(self, "recompose_interval", int(interval))
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")
 
@@ -107,3 +107,31 @@ class ForagerConfig:
 
 FORAGER_FIELDS = tuple(f.name for f in fields(ForagerConfig))
 """The names of a forager's settings."""
+
+
+def split_settings(settings: dict | None = None):
+    """A flat dict of settings as (OnlineConfig, ForagerConfig), each key to the config that
+    has it. ``hierarchy="mixture"`` also sets the library's ``mixture_basis``. The names of
+    the combined config of checkpoints of schema 2 are accepted (``higher_interval`` there was
+    the forager's ``recompose_interval`` too).
+
+    Raises:
+        ValueError: a key neither config has, or a value either config refuses.
+    """
+    from mlmdp_marl.online import OnlineConfig
+
+    settings = dict(settings or {})
+    library_fields = set(OnlineConfig.__dataclass_fields__)
+    unknown = set(settings) - library_fields - set(FORAGER_FIELDS) - {"hierarchy"}
+    if unknown:
+        raise ValueError(
+            f"unknown settings {sorted(unknown)}; known: library {sorted(library_fields)}, "
+            f"forager {sorted(FORAGER_FIELDS)}"
+        )
+    library = {k: v for k, v in settings.items() if k in library_fields}
+    forager = {k: v for k, v in settings.items() if k in FORAGER_FIELDS}
+    if settings.get("hierarchy") == "mixture":
+        library.setdefault("mixture_basis", True)
+    if "higher_interval" in settings:
+        forager.setdefault("recompose_interval", settings["higher_interval"])
+    return OnlineConfig(**library), ForagerConfig(**forager)

@@ -21,7 +21,7 @@ weights with the higher layer's desirability (``docs/algorithm.md``); ``"mixture
 paper's Eq. 2 with the hierarchical component driven by the instruction (E17) of an
 activated subtask (:mod:`mlmdp_marl.agents.mixture`).
 
-A recomposition (every ``higher_interval`` own steps, and whenever the view changes) fixes
+A recomposition (every ``recompose_interval`` own steps, and whenever the view changes) fixes
 each copy's *offset*, ``log w_j = offset_j - beta f_j``; between recompositions a visit
 changes one weight by that same formula (:func:`~mlmdp_marl.forager_kernels.copy_weight`).
 z is computed only where the policy reads it: at the next states (and, when recomposing, at
@@ -302,7 +302,7 @@ class HierarchicalForager:
         self._mixture = config.hierarchy == "mixture" and condition in ("hier", "online")
         self._shared = config.count_scope == "shared" and self._beta > 0.0
         self._passive = condition == "passive"
-        self._interval = config.higher_interval
+        self._interval = config.recompose_interval
         self._alpha = float(config.passive_weight)
         self._tables: dict | None = None
         self._basis: object = None
@@ -414,7 +414,7 @@ class HierarchicalForager:
         """z of the composed task at the next states of ``state``, shape (r,), as ``act`` reads
         it (after the recomposition that ``act`` would do first)."""
         state = self._state(state, "state")
-        if view.version != self._version or self._since_refresh >= self.config.higher_interval:
+        if view.version != self._version or self._since_refresh >= self.config.recompose_interval:
             recompose(view, [self], [state])
         return self._targets_z(view, state_table(view, state))
 
@@ -500,7 +500,7 @@ def recompose_due(view: object, foragers: Sequence[HierarchicalForager], observa
     """Recompose, in batches of one condition and config, every forager due at ``view``.
 
     A forager is due when the view changed since its last recomposition or it has taken
-    ``higher_interval`` steps since; its ``act`` would recompose it alone, with the same
+    ``recompose_interval`` steps since; its ``act`` would recompose it alone, with the same
     result (rows do not depend on their batch), so this only saves per-call overhead.
 
     Args:
@@ -517,7 +517,7 @@ def recompose_due(view: object, foragers: Sequence[HierarchicalForager], observa
             continue
         if (
             forager._version == view.version
-            and forager._since_refresh < forager.config.higher_interval
+            and forager._since_refresh < forager.config.recompose_interval
         ):
             continue
         state = forager._state(observation, "observation")

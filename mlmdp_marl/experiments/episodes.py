@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from mlmdp_marl.agents import HierarchicalForager, QLearningForager, RandomWalker, SweeperForager
-from mlmdp_marl.agents.config import FORAGER_FIELDS, ForagerConfig
+from mlmdp_marl.agents.config import ForagerConfig
 from mlmdp_marl.experiments.loop import step_loop
 from mlmdp_marl.online import OnlineConfig
 
@@ -102,6 +102,7 @@ def make_foragers(
     seed: int,
     *,
     config: OnlineConfig | None = None,
+    forager_config: ForagerConfig | None = None,
     library: str = "shared",
     agent_params: Mapping[str, Any] | None = None,
 ):
@@ -112,6 +113,7 @@ def make_foragers(
         env: a parallel env from :func:`make_env`.
         seed: root seed; each forager's generator comes from ``SeedSequence(seed).spawn``.
         config: the OnlineConfig of the LMDP foragers' libraries.
+        forager_config: the ForagerConfig of every LMDP forager (default: the tuned defaults).
         library: "shared" (one library for all foragers), "independent" (one each),
             "newcomer-fresh" (all but the last forager share one; the last has its own) or
             "map" (one each, grown with ``birth_scope="visits"``, which replaces the default
@@ -141,7 +143,7 @@ def make_foragers(
     libraries: dict[str, Any] = {a: None for a in agents}
     if kind in ("online", "explore", "hier", "passive"):
         config = library_config(config or OnlineConfig(), library)
-        behaviour = ForagerConfig(**{name: getattr(config, name) for name in FORAGER_FIELDS})
+        behaviour = ForagerConfig() if forager_config is None else forager_config
         one = library in ("shared", "newcomer-fresh")
         shared = SharedTaskLibrary.from_env(env, config) if one else None
         for a in agents:

@@ -50,7 +50,7 @@ def corridor_run(
     weights = MIXTURES.get(condition, (1.0, 0.0, 0.0))
     config = OnlineConfig(
         genesis_factors=GENESIS,
-        hierarchy=form,
+        mixture_basis=form == "mixture",
         refresh_interval=1,
         nmf_interval=10,
         nmf_interval_max=10,
@@ -59,7 +59,7 @@ def corridor_run(
     behaviour = ForagerConfig(
         hierarchy=form,
         mixture_weights=weights,
-        higher_interval=10,
+        recompose_interval=10,
         # weights form: a passive share of 1/2 for every condition but passive, matched with
         # explore's (1/2, 1/2, 0); the rest is the composed (exploration x hierarchy) task
         passive_weight=1.0 if condition == "passive" else 0.5,

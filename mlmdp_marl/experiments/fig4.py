@@ -25,17 +25,17 @@ from typing import Any
 
 import numpy as np
 
+from mlmdp_marl.agents import split_settings
 from mlmdp_marl.experiments.ablations import reveal_map, room_labels
 from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
-from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
 __all__ = ["ABLATIONS", "CONDITIONS", "add_arguments", "fig4_job", "plot_results", "run"]
 
-# Tuned on env seeds 100-102 (docs/RESULTS.md, "Tuning"); OnlineConfig's defaults are the first.
+# Tuned on env seeds 100-102 (docs/RESULTS.md, "Tuning"); the configs' defaults are the first.
 TUNED_HIERARCHY = {
     "state_reward": -1.0,
     "passive_weight": 0.0,
@@ -103,11 +103,11 @@ def fig4_job(spec: RunSpec) -> list[dict[str, Any]]:
     """One run of one condition: cumulative goals at the checkpoints."""
     p = spec.params
     env = make_env(n_agents=1, max_cycles=p["steps"], n_rooms=p["n_rooms"], layout=p["layout"])
-    config = OnlineConfig(
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in p["config"].items()}
+    config, behaviour = split_settings(
+        {k: tuple(v) if isinstance(v, list) else v for k, v in p["config"].items()}
     )
     foragers, libraries = make_foragers(
-        p["kind"], env, spec.seed, config=config, library="independent"
+        p["kind"], env, spec.seed, config=config, forager_config=behaviour, library="independent"
     )
     if p.get("rooms") == "given":
         layout = env.unwrapped.layout
@@ -151,7 +151,10 @@ def run(args: argparse.Namespace) -> int:
     params = {"steps": steps, "n_rooms": args.rooms, "layout": args.layout}
     specs = make_specs("fig4", conditions, spawn_seeds(args.seed, runs), params=params)
     resolved = {  # every setting, so that the manifest outlives a change of defaults
-        name: OnlineConfig(**c["config"]).to_dict()
+        name: {
+            "library": (pair := split_settings(c["config"]))[0].to_dict(),
+            "forager": pair[1].to_dict(),
+        }
         for name, c in conditions.items()
         if c["kind"] in ("online", "explore", "hier", "passive")
     }

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from mlmdp_marl.agents import ForagerConfig, split_settings
 from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
 from mlmdp_marl.experiments.episodes import (
     AGENT_KINDS,
@@ -85,8 +86,9 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
         goal_mode=p["goal_mode"],
     )
     config = OnlineConfig.from_dict(p["config"])
+    behaviour = ForagerConfig.from_dict(p["forager_config"])
     foragers, libraries = make_foragers(
-        p["kind"], env, spec.seed, config=config, library=p["library"]
+        p["kind"], env, spec.seed, config=config, forager_config=behaviour, library=p["library"]
     )
     newcomer = p.get("newcomer_at")
     join_at = {sorted(foragers)[-1]: newcomer} if newcomer else None
@@ -127,8 +129,12 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
 def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=4, quick=2)
     steps = args.steps or (1000 if args.quick else 5000)
-    config = OnlineConfig(
-        count_scope=args.count_scope, hierarchy=args.hierarchy, birth_scope=args.birth_scope
+    config, behaviour = split_settings(
+        {
+            "count_scope": args.count_scope,
+            "hierarchy": args.hierarchy,
+            "birth_scope": args.birth_scope,
+        }
     )
     try:  # record the scope the libraries grow with ("visits" for --library map)
         config = library_config(config, args.library)
@@ -142,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
         "goal_mode": args.goal_mode,
         "kind": args.kind,
         "config": config.to_dict(),
+        "forager_config": behaviour.to_dict(),
     }
     modes = ("shared", "independent") if args.library == "both" else (args.library,)
     if args.newcomer:
