@@ -85,6 +85,22 @@ def test_a_forager_far_from_novelty_walks_towards_it(condition: str) -> None:
     for _ in range(200):
         action = forager.act(np.int64(state), view)
         state = int(layout.move_table[state, action])
+    # z as act reads it, kept up to date step by step (whole solve at the recomposition, one
+    # column per visit after it when far), equals a dense solve with the current weights
+    from test_forager_recompute import dense_copy_basis
+
+    from mlmdp_marl.agents.tables import state_table
+
+    base = view.layers[0]
+    table = state_table(view, state)
+    z_reference = dense_copy_basis(base) @ forager.weights
+    z_reference += forager.frontier_scale * base.frontier_desirability
+    modelled = table.local >= 0
+    np.testing.assert_allclose(
+        forager._targets_z(view, table)[modelled],
+        z_reference[table.local[modelled]],
+        rtol=1e-9,
+    )
     z_next = forager.desirability_at(view, start)
     assert np.all((0 < z_next) & (z_next < np.inf))
     # A passive walk would be within about +-30 cells after 200 steps; the gradient wins.

@@ -137,7 +137,7 @@ BEHAVIOUR = st.builds(
     novelty_sharpness=st.sampled_from([0.5, 3.0, 10.0]),
     higher_novelty_sharpness=st.sampled_from([10.0, 300.0]),
     instruction_sharpness=st.sampled_from([5.0, 20.0]),
-    higher_interval=st.integers(1, 12),
+    recompose_interval=st.integers(1, 12),
     count_scope=st.sampled_from(["agent", "shared"]),
 )
 

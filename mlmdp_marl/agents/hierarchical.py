@@ -385,9 +385,10 @@ class HierarchicalForager:
             local = int(view.local_index[state_next])
             if local >= 0:
                 count = self._count_source(view)[state_next]
+                old = self._weights[local]
                 self._weights[local] = copy_weight(self._offsets[local], count, self._beta)
-                if self._full_z is not _EMPTY:
-                    self._full_z = None  # solved again when next read
+                if self._full_z is not _EMPTY and old != self._weights[local]:
+                    self._far_update(view, local, self._weights[local] - old)
         return Experience(state, state_next, float(reward))
 
     # ------------------------------------------------------------------ reads (tests, tools)
@@ -434,6 +435,14 @@ class HierarchicalForager:
             self._beta,
         )
 
+    def _far_update(self, view: object, local: int, change: float) -> None:
+        """z += Z[:, local] change: the whole z of a far forager after one weight changed (the
+        copies far away keep their exact part from the recomposition's solve)."""
+        if self._full_z is None:
+            return  # solved whole when next read
+        column = basis_rows(view.layers[0], columns=True).rows(np.array([local]))[0]
+        self._full_z = self._full_z + column * change
+
     def _full(self, view: object) -> np.ndarray:
         """Z w solved whole when the forager is far from its desirable copies, else empty."""
         if self._full_z is None:
@@ -445,7 +454,7 @@ class HierarchicalForager:
         counts = view.shared_counts[view.layers[0].states]
         self._weights = copy_weights(self._offsets[None], counts[None], self._beta)[0]
         if self._full_z is not _EMPTY:
-            self._full_z = None
+            self._full_z = None  # solved whole when next read
 
     def _count_source(self, view: object) -> np.ndarray:
         return view.shared_counts if self.config.count_scope == "shared" else self.counts

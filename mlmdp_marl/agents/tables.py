@@ -30,11 +30,14 @@ class BasisRows:
     """The copy-basis rows of one layer model solved so far: ``store[slot(s)] = Z[s, :]``.
 
     ``store`` has shape (capacity, n) and grows by doubling; ``slots`` maps a local state to
-    its row. Only :meth:`slots_of` writes, and only rows never seen before.
+    its row. Only :meth:`slots_of` writes, and only rows never seen before. With
+    ``columns=True`` the same for the columns, ``store[slot(j)] = Z[:, j]`` (column j of
+    ``A^{-1} diag(b)`` is ``A^{-1} e_j b_j``: one solve).
     """
 
-    def __init__(self, model: object) -> None:
+    def __init__(self, model: object, *, columns: bool = False) -> None:
         self.model = model
+        self.columns = columns
         n = model.n_interior
         self.store = np.zeros((max(8, min(n, 64)), n))
         self._slot = np.full(n, -1, dtype=np.int64)
@@ -61,25 +64,31 @@ class BasisRows:
     def _solve(self, local_states: np.ndarray) -> np.ndarray:
         model = self.model
         if model.copy_basis is not None:
-            return np.asarray(model.copy_basis)[local_states]
+            basis = np.asarray(model.copy_basis)
+            return basis[:, local_states].T if self.columns else basis[local_states]
         n = model.n_interior
         unit = np.zeros((n, local_states.size))
         unit[local_states, np.arange(local_states.size)] = 1.0
         eps = model.boundary_mass
         b = model.exponentiated_reward * (eps / (1.0 + eps))
-        rows = model.lu.solve(unit, trans="T").T * b[None, :]
-        return np.where(rows < ROW_FLOOR, 0.0, rows)
+        if self.columns:
+            rows = model.lu.solve(unit).T * b[local_states, None]
+        else:
+            rows = model.lu.solve(unit, trans="T").T * b[None, :]
+        return np.where(rows < ROW_FLOOR, 0.0, np.maximum(rows, 0.0))
 
     def rows(self, local_states: np.ndarray) -> np.ndarray:
         """Z[local_states, :], shape (len(local_states), n) (a copy)."""
         return self.store[self.slots_of(local_states)]
 
 
-def basis_rows(model: object) -> BasisRows:
-    """The :class:`BasisRows` of ``model``, created on first use and kept on the model."""
-    rows = model._cache.get("basis_rows")
+def basis_rows(model: object, *, columns: bool = False) -> BasisRows:
+    """The :class:`BasisRows` of ``model`` (its columns with ``columns``), created on first use
+    and kept on the model."""
+    key = "basis_columns" if columns else "basis_rows"
+    rows = model._cache.get(key)
     if rows is None:
-        rows = model._cache["basis_rows"] = BasisRows(model)
+        rows = model._cache[key] = BasisRows(model, columns=columns)
     return rows
 
 
