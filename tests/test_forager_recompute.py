@@ -227,3 +227,26 @@ def test_a_run_is_a_function_of_its_seed_whatever_the_dict_order() -> None:
     first = _fingerprint(agents)
     assert _fingerprint(agents) == first
     assert _fingerprint(agents[::-1]) == first
+
+
+@pytest.mark.parametrize("columns", [False, True])
+def test_basis_rows_and_columns_equal_the_dense_basis_as_the_store_grows(columns) -> None:
+    from mlmdp_marl.agents.tables import ROW_FLOOR, BasisRows
+    from mlmdp_marl.experiments.ablations import reveal_map
+
+    env = rooms_env(n_agents=1, n_rooms=6, room_size=4)
+    library = SharedTaskLibrary.from_env(env, SMALL_CONFIG)
+    reveal_map(library, env.unwrapped.layout)
+    base = library.view().layers[0]
+    Z = dense_copy_basis(base)
+    want = Z.T if columns else Z
+    rows = BasisRows(base, columns=columns)
+    order = np.random.default_rng(0).permutation(base.n_interior)
+    for start in range(0, order.size, 7):  # the store grows past its first capacity
+        chunk = order[start : start + 7]
+        got = rows.rows(chunk)
+        expected = np.where(want[chunk] < ROW_FLOOR, 0.0, want[chunk])
+        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-300)
+    np.testing.assert_allclose(
+        rows.rows(order), np.where(want[order] < ROW_FLOOR, 0, want[order]), rtol=1e-9, atol=1e-300
+    )

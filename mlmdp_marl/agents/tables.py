@@ -79,7 +79,8 @@ class BasisRows:
 
     def rows(self, local_states: np.ndarray) -> np.ndarray:
         """Z[local_states, :], shape (len(local_states), n) (a copy)."""
-        return self.store[self.slots_of(local_states)]
+        slots = self.slots_of(local_states)  # first: it may grow (replace) the store
+        return self.store[slots]
 
 
 def basis_rows(model: object, *, columns: bool = False) -> BasisRows:
