@@ -83,7 +83,9 @@ class OnlineConfig:
         temperature: lambda at every layer.
         boundary_mass: eps_b, the passive mass of each virtual copy (E11).
         access_scale: alpha in ``P_t = alpha D / max D`` (E19, E.2).
-        genesis_factors: k^l for layers 0 .. L-2; the hierarchy has ``len + 1`` layers.
+        genesis_factors: k^l for layers 0 .. L-2; the hierarchy has ``len + 1`` layers. Empty:
+            a flat library (the base layer only: no subtasks, factors or higher layers), what
+            foragers that never read the hierarchy (explore, passive) need.
         mixture_basis: also solve the subtask basis Z_T of layer 0, which foragers in the
             mixture form (the paper's Eq. 2) read; the weights form does not need it.
         higher_reward: "constant" (``-higher_cost`` per higher step) or "accumulated" (E16).
@@ -164,7 +166,7 @@ class OnlineConfig:
         if not np.isfinite(self.state_reward) or self.state_reward > 0:
             raise ValueError(f"state_reward must be finite and <= 0; got {self.state_reward!r}")
         factors = tuple(self.genesis_factors)
-        if not factors or any(not _is_whole(k) or k < 1 for k in factors):
+        if any(not _is_whole(k) or k < 1 for k in factors):
             raise ValueError(f"genesis_factors must be integers >= 1; got {factors!r}")
         object.__setattr__(self, "genesis_factors", tuple(int(k) for k in factors))
         if not isinstance(self.mixture_basis, (bool, np.bool_)):

@@ -161,7 +161,7 @@ class LibraryBirth:
     visit = staticmethod(_no_visits)
 
     def __init__(self, config: OnlineConfig, n_states: int) -> None:
-        self.k = config.genesis_factors[0]
+        self.k = config.genesis_factors[0] if config.genesis_factors else 0  # 0: flat library
         self.boost = config.birth_boost
         self.n_states = n_states
         self.count = 0

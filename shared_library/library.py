@@ -544,7 +544,7 @@ class SharedTaskLibrary:
         self._layers = tuple(layers)
         self._set_local_index()
         self._last_higher = self._step
-        base_factors = self._factors[0]
+        base_factors = self._factors[0] if self._factors else None
         self._provenance.set_main(self._layers[0], base_factors)
         if cfg.mixture_basis and base_factors is not None and base_factors.n_subtasks:
             self._subtask_basis = read_only(subtask_basis(self._layers[0], base_factors, cfg))

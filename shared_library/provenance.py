@@ -60,8 +60,9 @@ class Provenance:
 
     # ----------------------------------------------------------------- reads
     def subtask_creators(self, layer: int = 0) -> tuple[str, ...]:
-        """The forager whose experience triggered each subtask's genesis, in birth order."""
-        return tuple(self.creators[layer])
+        """The forager whose experience triggered each subtask's genesis, in birth order (none
+        at a layer without subtasks)."""
+        return tuple(self.creators[layer]) if layer < len(self.creators) else ()
 
     def subtask_users(self) -> tuple[frozenset[str], ...]:
         """For each layer-0 subtask, the foragers that have been inside its region."""

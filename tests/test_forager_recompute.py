@@ -250,3 +250,41 @@ def test_basis_rows_and_columns_equal_the_dense_basis_as_the_store_grows(columns
     np.testing.assert_allclose(
         rows.rows(order), np.where(want[order] < ROW_FLOOR, 0, want[order]), rtol=1e-9, atol=1e-300
     )
+
+
+def test_flat_kinds_get_a_flat_library_and_behave_as_with_a_full_one() -> None:
+    """explore never reads the hierarchy: its library builds none, and its run is the same."""
+    from mlmdp_marl.online import OnlineConfig
+
+    runs = []
+    for genesis in ((3, 2), ()):
+        env = rooms_env(n_agents=2)
+        library = SharedTaskLibrary.from_env(env, OnlineConfig(genesis_factors=genesis))
+        agents = sorted(env.possible_agents)
+        n_states = env.unwrapped.layout.n_states
+        foragers = {
+            a: HierarchicalForager(a, n_states, condition="explore", rng=k)
+            for k, a in enumerate(agents)
+        }
+        result = play_foragers(
+            env, foragers, dict.fromkeys(agents, library), seed=4, steps=400, checkpoints=[400]
+        )
+        assert library.view().n_layers == (3 if genesis else 1)
+        runs.append((result.goals_at, {a: f.counts.tobytes() for a, f in foragers.items()}))
+    # the same run: explore reads the hierarchy only in range scaling's last fallback (its own
+    # subtask's best weight when z at the forager stays 0), which does not fire here
+    assert runs[0] == runs[1]
+    env = rooms_env(n_agents=2)
+    _, libraries = make_foragers(
+        "explore", env, 4, config=OnlineConfig(genesis_factors=(3, 2)), library="shared"
+    )
+    assert libraries["forager_0"].config.genesis_factors == ()  # make_foragers builds it flat
+    # asked for directly, a flat library is a base layer alone, and still learns the map
+    env = rooms_env(n_agents=1)
+    foragers, libraries = make_foragers(
+        "online", env, 4, config=OnlineConfig(genesis_factors=()), library="shared"
+    )
+    play_foragers(env, foragers, libraries, seed=4, steps=300, checkpoints=[300])
+    library = libraries["forager_0"]
+    assert library.view().n_layers == 1 and library.n_seen > 10
+    assert library.subtask_creators(0) == ()

@@ -79,13 +79,17 @@ def make_env(
     )
 
 
-def library_config(config: OnlineConfig, library: str) -> OnlineConfig:
-    """The config the libraries of ``make_foragers(library=...)`` grow with: ``config``, but
-    for ``"map"`` with ``birth_scope="visits"`` (from the default "library").
+def library_config(config: OnlineConfig, library: str, kind: str = "online") -> OnlineConfig:
+    """The config the libraries of ``make_foragers(kind, library=...)`` grow with: ``config``,
+    but for ``"map"`` with ``birth_scope="visits"`` (from the default "library"), and flat
+    (``genesis_factors=()``: no subtasks, factors or higher layers) for the kinds that never
+    read the hierarchy, "explore" and "passive".
 
     Raises:
         ValueError: ``"map"`` with another explicit birth scope.
     """
+    if kind in FLAT_KINDS:
+        config = dataclasses.replace(config, genesis_factors=())
     if library != "map":
         return config
     if config.birth_scope not in ("library", "visits"):
@@ -94,6 +98,10 @@ def library_config(config: OnlineConfig, library: str) -> OnlineConfig:
             f"(birth_scope 'visits'); got birth_scope={config.birth_scope!r}"
         )
     return dataclasses.replace(config, birth_scope="visits")
+
+
+FLAT_KINDS = ("explore", "passive")
+"""Forager kinds that read only the base layer: their libraries build no hierarchy."""
 
 
 def make_foragers(
@@ -142,7 +150,7 @@ def make_foragers(
     foragers: dict[str, Any] = {}
     libraries: dict[str, Any] = {a: None for a in agents}
     if kind in ("online", "explore", "hier", "passive"):
-        config = library_config(config or OnlineConfig(), library)
+        config = library_config(config or OnlineConfig(), library, kind)
         behaviour = ForagerConfig() if forager_config is None else forager_config
         one = library in ("shared", "newcomer-fresh")
         shared = SharedTaskLibrary.from_env(env, config) if one else None

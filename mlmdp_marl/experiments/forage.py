@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         }
     )
     try:  # record the scope the libraries grow with ("visits" for --library map)
-        config = library_config(config, args.library)
+        config = library_config(config, args.library, args.kind)
     except ValueError as error:
         raise SystemExit(f"forage: {error}") from error
     params = {
