@@ -75,7 +75,12 @@ from threadpoolctl import threadpool_limits  # noqa: E402
 
 from mlmdp_marl.agents import batched  # noqa: E402
 from mlmdp_marl.experiments import episodes  # noqa: E402
-from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers  # noqa: E402
+from mlmdp_marl.experiments.episodes import (  # noqa: E402
+    library_for,
+    make_env,
+    make_foragers,
+    play_foragers,
+)
 from mlmdp_marl.online import OnlineConfig  # noqa: E402
 
 OUT = _HERE / "sharing.json"
@@ -283,13 +288,12 @@ class PeakRSS:
 def memory_child(n_target: int, genesis: int) -> dict:
     from mlmdp_marl.experience import Experience
     from mlmdp_marl.online import copy_basis_target, refine_factors
-    from shared_library import SharedTaskLibrary
 
     env = make_env(n_agents=1, max_cycles=10, layout=rooms_map(GRID_ROOMS, ROOM_SIDE))
     base = env.unwrapped
     n_states = base.layout.n_states
     config = OnlineConfig(genesis_factors=(genesis, 5), nmf_iterations=1)
-    library = SharedTaskLibrary.from_env(env, config)
+    library = library_for(env, config)
     static_bytes = array_bytes(library)[0]
     passive = base.passive_dynamics().tocsr()
     start = int(base.layout.start_states[0])

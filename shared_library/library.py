@@ -101,19 +101,10 @@ class SharedTaskLibrary:
         self._neighbour_actions = actions
         self._agents: list[str] = []
         self._map_only: set[str] = set()  # members whose records teach the map only
+        self.forager_configs: dict = {}  # member -> ForagerConfig, as saved (metadata only)
         self._reset_state()
         for agent in agents:
             self.join(agent)
-
-    # ----------------------------------------------------------------- construction
-    @classmethod
-    def from_env(cls, env: object, config: OnlineConfig | None = None) -> SharedTaskLibrary:
-        """A library for a PettingZoo environment of :mod:`envs` (its layout and agents)."""
-        base = getattr(env, "unwrapped", env)
-        layout = base.layout
-        return cls(
-            base.passive_dynamics(), layout.move_table, config, agents=list(base.possible_agents)
-        )
 
     def _reset_state(self) -> None:
         n_genesis = self.config.n_layers - 1  # layers that have subtasks
@@ -575,15 +566,21 @@ class SharedTaskLibrary:
         self._local0 = read_only(local)
 
     # ----------------------------------------------------------------- persistence
-    def save(self, path: str | os.PathLike) -> None:
+    def save(self, path: str | os.PathLike, *, forager_configs: dict | None = None) -> None:
         """Write the library atomically (temporary file in the same folder, fsync, rename).
 
         The file holds a magic tag, a SHA-256 of everything after it, a JSON header (schema
         version, config, counters) and an ``.npz`` payload with the learning state and the
         environment (passive dynamics, move table): :mod:`shared_library.store`. Pending
-        records must be committed first.
+        records must be committed first. ``forager_configs`` (member -> its
+        :class:`~mlmdp_marl.agents.ForagerConfig`) are recorded with it, so a checkpoint holds
+        both configurations of a run; :meth:`load` gives them back as ``forager_configs``.
+
+        Raises:
+            ValueError: pending records, or ``forager_configs`` naming a non-member.
+            TypeError: a ``forager_configs`` value that is not a ForagerConfig.
         """
-        store.save(self, path)
+        store.save(self, path, forager_configs=forager_configs)
 
     @classmethod
     def load(

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse as sp
 
-from mlmdp_marl.agents.config import split_settings
+from mlmdp_marl.agents.config import ForagerConfig, split_settings
 from mlmdp_marl.online import FactorPair, OnlineConfig, build_base_layer
 
 if TYPE_CHECKING:
@@ -73,17 +73,33 @@ _REQUIRED_KEYS = frozenset(
 
 
 # ----------------------------------------------------------------------------- save
-def save(library: SharedTaskLibrary, path: str | os.PathLike) -> None:
+def save(
+    library: SharedTaskLibrary, path: str | os.PathLike, *, forager_configs: dict | None = None
+) -> None:
     """Write ``library`` to ``path`` atomically (see the module docstring for the layout).
 
     Raises:
-        ValueError: records are pending (``commit()`` them first).
+        ValueError: records are pending (``commit()`` them first), or ``forager_configs``
+            names a forager that is not a member.
+        TypeError: a ``forager_configs`` value that is not a ForagerConfig.
     """
     if library._pending:
         raise ValueError("commit() the pending records before save()")
+    configs = dict(library.forager_configs if forager_configs is None else forager_configs)
+    for agent, config in configs.items():
+        if agent not in library._agents:
+            raise ValueError(
+                f"forager_configs names {agent!r}, not a member; members: {library._agents}"
+            )
+        if not isinstance(config, ForagerConfig):
+            raise TypeError(
+                f"forager_configs[{agent!r}] must be a ForagerConfig; got {type(config).__name__}"
+            )
+    header = _header(library)
+    header["forager_configs"] = {a: configs[a].to_dict() for a in sorted(configs)}
     buffer = io.BytesIO()
     np.savez(buffer, **_arrays(library))
-    header_bytes = json.dumps(_header(library), sort_keys=True).encode()
+    header_bytes = json.dumps(header, sort_keys=True).encode()
     body = len(header_bytes).to_bytes(8, "little") + header_bytes + buffer.getvalue()
     _write_atomic(path, MAGIC + hashlib.sha256(body).digest() + body)
 
@@ -232,6 +248,17 @@ def load(
         _restore(library, header, arrays)
     except (KeyError, TypeError, AttributeError, IndexError, OSError) as error:
         raise ValueError(f"{name} has a malformed library payload: {error!r}") from error
+    try:
+        library.forager_configs = {
+            agent: ForagerConfig.from_dict(
+                {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+            )
+            for agent, values in header.get("forager_configs", {}).items()
+        }
+    except (TypeError, ValueError, AttributeError) as error:
+        raise ValueError(f"{name} holds an invalid forager config: {error}") from error
+    if any(agent not in library._agents for agent in library.forager_configs):
+        raise ValueError(f"{name} holds a forager config of a forager that is not a member")
     return library
 
 

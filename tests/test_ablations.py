@@ -8,13 +8,14 @@ import pytest
 from envs import rooms_foraging_v0
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.experiments.ablations import CARTOGRAPHER, reveal_map, room_labels
+from mlmdp_marl.experiments.episodes import library_for
 from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
 
 def _library(n_rooms: int = 4) -> tuple[SharedTaskLibrary, object]:
     env = rooms_foraging_v0.parallel_env(n_rooms=n_rooms, max_cycles=100)
-    library = SharedTaskLibrary.from_env(env, OnlineConfig())
+    library = library_for(env, OnlineConfig())
     return library, env.unwrapped.layout
 
 

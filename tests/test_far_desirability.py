@@ -13,9 +13,9 @@ import pytest
 from envs import grid_foraging_v0
 from mlmdp_marl.agents.hierarchical import HierarchicalForager
 from mlmdp_marl.experiments.ablations import reveal_map
+from mlmdp_marl.experiments.episodes import library_for
 from mlmdp_marl.forager_kernels import FLUSH_NATS, LOG_TOP, LOW_DESIRABILITY, range_scaled
 from mlmdp_marl.online import OnlineConfig
-from shared_library import SharedTaskLibrary
 
 LENGTH = 600
 CORRIDOR = "\n".join(["#" * (LENGTH + 2), "#S" + "." * (LENGTH - 1) + "#", "#" * (LENGTH + 2)])
@@ -74,7 +74,7 @@ def test_a_forager_far_from_novelty_walks_towards_it(condition: str) -> None:
     env = grid_foraging_v0.parallel_env(layout=CORRIDOR, max_cycles=400)
     observations, _ = env.reset(seed=0)
     layout = env.unwrapped.layout
-    library = SharedTaskLibrary.from_env(env, OnlineConfig())
+    library = library_for(env, OnlineConfig())
     reveal_map(library, layout)
     agent = env.agents[0]
     forager = HierarchicalForager(agent, layout.n_states, condition=condition, rng=0)

@@ -25,9 +25,8 @@ from library_fixtures import SMALL_CONFIG, rooms_env
 
 from mlmdp_marl.agents import ForagerConfig, HierarchicalForager
 from mlmdp_marl.agents.hierarchical import base_sharpness, composes_weights, recompose
-from mlmdp_marl.experiments.episodes import make_foragers, play_foragers
+from mlmdp_marl.experiments.episodes import library_for, make_foragers, play_foragers
 from mlmdp_marl.forager_kernels import LOG_TOP, copy_weights, range_scaled
-from shared_library import SharedTaskLibrary
 
 
 def dense_copy_basis(model) -> np.ndarray:
@@ -156,7 +155,7 @@ def test_incremental_state_equals_a_fresh_recomputation(
     n_rooms, room_size, n_agents, steps, seed, condition, behaviour
 ) -> None:
     env = rooms_env(n_agents=n_agents, n_rooms=n_rooms, room_size=room_size, max_cycles=steps)
-    library = SharedTaskLibrary.from_env(env, SMALL_CONFIG)
+    library = library_for(env, SMALL_CONFIG)
     agents = sorted(env.possible_agents)
     rng = np.random.default_rng(seed)
     foragers = {
@@ -235,7 +234,7 @@ def test_basis_rows_and_columns_equal_the_dense_basis_as_the_store_grows(columns
     from mlmdp_marl.experiments.ablations import reveal_map
 
     env = rooms_env(n_agents=1, n_rooms=6, room_size=4)
-    library = SharedTaskLibrary.from_env(env, SMALL_CONFIG)
+    library = library_for(env, SMALL_CONFIG)
     reveal_map(library, env.unwrapped.layout)
     base = library.view().layers[0]
     Z = dense_copy_basis(base)
@@ -259,7 +258,7 @@ def test_flat_kinds_get_a_flat_library_and_behave_as_with_a_full_one() -> None:
     runs = []
     for genesis in ((3, 2), ()):
         env = rooms_env(n_agents=2)
-        library = SharedTaskLibrary.from_env(env, OnlineConfig(genesis_factors=genesis))
+        library = library_for(env, OnlineConfig(genesis_factors=genesis))
         agents = sorted(env.possible_agents)
         n_states = env.unwrapped.layout.n_states
         foragers = {

@@ -150,3 +150,25 @@ def test_a_stored_environment_that_does_not_match_its_digest_is_rejected(tmp_pat
     path.write_bytes(MAGIC + hashlib.sha256(body).digest() + body)
     with pytest.raises(ValueError, match="malformed library payload"):
         SharedTaskLibrary.load(path)
+
+
+def test_a_checkpoint_records_the_foragers_configs(tmp_path) -> None:
+    from mlmdp_marl.agents import ForagerConfig
+    from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
+    from shared_library import SharedTaskLibrary
+
+    env = make_env(n_agents=2, max_cycles=200, n_rooms=3, room_size=3)
+    foragers, libraries = make_foragers("online", env, 0, library="shared")
+    play_foragers(env, foragers, libraries, seed=0, steps=150, checkpoints=[150])
+    library = libraries["forager_0"]
+    configs = {"forager_0": ForagerConfig(), "forager_1": ForagerConfig(novelty_sharpness=9.0)}
+    path = tmp_path / "library.bin"
+    library.save(path, forager_configs=configs)
+    back = SharedTaskLibrary.load(path)
+    assert back.forager_configs == configs
+    assert back.config == library.config
+    with pytest.raises(ValueError, match="forager_9"):
+        library.save(path, forager_configs={"forager_9": ForagerConfig()})
+    with pytest.raises(TypeError, match="ForagerConfig"):
+        library.save(path, forager_configs={"forager_0": {"novelty_sharpness": 1.0}})
+    assert SharedTaskLibrary.load(path).forager_configs == configs  # the failed saves wrote nothing

@@ -18,13 +18,13 @@ import numpy as np
 from envs import rooms_foraging_v0
 from mlmdp_marl.agents import split_settings
 from mlmdp_marl.agents.hierarchical import HierarchicalForager
-from shared_library import SharedTaskLibrary
+from mlmdp_marl.experiments.episodes import library_for
 
 
 def run(settings: dict, condition: str, seed: int, steps: int, n_rooms: int = 20):
     config, behaviour = split_settings(settings)
     env = rooms_foraging_v0.parallel_env(n_rooms=n_rooms, n_agents=1, max_cycles=steps)
-    library = SharedTaskLibrary.from_env(env, config)
+    library = library_for(env, config)
     n_states = env.unwrapped.layout.n_states
     agent = HierarchicalForager(
         "forager_0", n_states, condition=condition, config=behaviour, rng=seed + 1000

@@ -22,6 +22,7 @@ from mlmdp_marl.online import OnlineConfig
 
 __all__ = [
     "AGENT_KINDS",
+    "library_for",
     "EpisodeResult",
     "make_env",
     "library_config",
@@ -76,6 +77,21 @@ def make_env(
         n_agents=n_agents,
         max_cycles=max_cycles,
         goal_mode=goal_mode,
+    )
+
+
+def library_for(env: Any, config: OnlineConfig | None = None):
+    """A :class:`shared_library.SharedTaskLibrary` for a PettingZoo env of :mod:`envs`, with
+    every possible agent as a member: the env's passive dynamics and move table (the adapter
+    between the two packages; neither imports the other)."""
+    from shared_library import SharedTaskLibrary
+
+    base = getattr(env, "unwrapped", env)
+    return SharedTaskLibrary(
+        base.passive_dynamics(),
+        base.layout.move_table,
+        config,
+        agents=list(base.possible_agents),
     )
 
 
@@ -153,7 +169,7 @@ def make_foragers(
         config = library_config(config or OnlineConfig(), library, kind)
         behaviour = ForagerConfig() if forager_config is None else forager_config
         one = library in ("shared", "newcomer-fresh")
-        shared = SharedTaskLibrary.from_env(env, config) if one else None
+        shared = library_for(env, config) if one else None
         for a in agents:
             foragers[a] = HierarchicalForager(
                 a, n_states, condition=kind, config=behaviour, rng=rngs[a]

@@ -42,9 +42,9 @@ def corridor_run(
     """One corridor run; returns per-step furthest/distinct/subtask counts and D snapshots."""
     from envs import corridor_v0
     from mlmdp_marl.agents import ForagerConfig, HierarchicalForager
+    from mlmdp_marl.experiments.episodes import library_for
     from mlmdp_marl.experiments.loop import step_loop
     from mlmdp_marl.online import OnlineConfig
-    from shared_library import SharedTaskLibrary
 
     env = corridor_v0.parallel_env(n_states=n_states, n_agents=1, max_cycles=steps)
     weights = MIXTURES.get(condition, (1.0, 0.0, 0.0))
@@ -67,7 +67,7 @@ def corridor_run(
         instruction_sharpness=10.0,
         higher_novelty_sharpness=10.0,
     )
-    library = SharedTaskLibrary.from_env(env, config)
+    library = library_for(env, config)
     agent = "forager_0"
     forager = HierarchicalForager(agent, n_states, condition=condition, config=behaviour, rng=seed)
     furthest, distinct, subtasks = [], [], []
