@@ -105,16 +105,10 @@ def novelty_log_weights(counts: np.ndarray, sharpness: float) -> np.ndarray:
 
 @njit(cache=True)
 def row_products(rows: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """rows @ matrix, (K, p) @ (p, q) -> (K, q), each entry summed over p in order."""
-    k_rows, p = rows.shape
-    q = matrix.shape[1]
-    out = np.zeros((k_rows, q))
-    for k in range(k_rows):
-        for i in range(p):
-            value = rows[k, i]
-            if value != 0.0:
-                for j in range(q):
-                    out[k, j] += value * matrix[i, j]
+    """rows @ matrix, (K, p) @ (p, q) -> (K, q), one vector-matrix product per row."""
+    out = np.empty((rows.shape[0], matrix.shape[1]))
+    for k in range(rows.shape[0]):
+        out[k] = np.dot(np.ascontiguousarray(rows[k]), matrix)
     return out
 
 
@@ -128,16 +122,12 @@ def composed_row(membership: np.ndarray, upper: np.ndarray, kappa: float) -> np.
     range); only a zero drive is floored, at -1e5 nats (divided by max(kappa, 1)). Where the
     drive is nowhere positive the factor is 0.
     """
-    n, m = membership.shape
+    n = membership.shape[0]
     out = np.zeros(n)
-    drive = np.empty(n)
+    drive = np.dot(membership, np.ascontiguousarray(upper))
     peak = -math.inf
     for i in range(n):
-        total = 0.0
-        for j in range(m):
-            total += membership[i, j] * upper[j]
-        drive[i] = total
-        peak = max(peak, total)
+        peak = max(peak, drive[i])
     if not peak > 0.0:
         return out
     floor = _ZERO_DRIVE / max(kappa, 1.0)
@@ -208,11 +198,10 @@ def flushed(log_weights: np.ndarray, shift: float, log_z: float):
 @njit(cache=True)
 def row_z(row: np.ndarray, log_weights: np.ndarray, shift: float, frontier: float) -> float:
     """z at a state from its copy-basis row: row . exp(log w + shift) + exp(shift) z_frontier."""
-    total = 0.0
+    weights = np.empty(row.size)
     for j in range(row.size):
-        if row[j] != 0.0:
-            total += row[j] * math.exp(log_weights[j] + shift)
-    return total + math.exp(min(shift, LOG_TOP)) * frontier
+        weights[j] = math.exp(log_weights[j] + shift) if row[j] != 0.0 else 0.0
+    return np.dot(row, weights) + math.exp(min(shift, LOG_TOP)) * frontier
 
 
 @njit(cache=True)
@@ -261,17 +250,10 @@ def desirability_row(
     basis: np.ndarray, frontier: np.ndarray, log_weights: np.ndarray, scale: float
 ) -> np.ndarray:
     """z = Z w + s z_frontier (E9), basis (n, n), (n,) log weights -> (n,)."""
-    n = log_weights.size
-    weights = np.empty(n)
-    for j in range(n):
+    weights = np.empty(log_weights.size)
+    for j in range(log_weights.size):
         weights[j] = math.exp(log_weights[j])
-    out = np.empty(basis.shape[0])
-    for i in range(basis.shape[0]):
-        total = 0.0
-        for j in range(n):
-            total += basis[i, j] * weights[j]
-        out[i] = total + scale * frontier[i]
-    return out
+    return np.dot(basis, weights) + scale * frontier
 
 
 @njit(cache=True)
@@ -287,12 +269,7 @@ def layer_desirabilities(
 
 @njit(cache=True)
 def _vector_matrix(vector: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    out = np.zeros(matrix.shape[1])
-    for i in range(vector.size):
-        if vector[i] != 0.0:
-            for j in range(matrix.shape[1]):
-                out[j] += vector[i] * matrix[i, j]
-    return out
+    return np.dot(np.ascontiguousarray(vector), matrix)
 
 
 @njit(cache=True)
@@ -476,12 +453,7 @@ def target_desirability(
     for i in range(r):
         slot = slots[i]
         if slot >= 0:
-            if full.size:
-                z = full[local[i]]
-            else:
-                z = 0.0
-                for j in range(weights.size):
-                    z += store[slot, j] * weights[j]
+            z = full[local[i]] if full.size else np.dot(store[slot], weights)
             out[i] = z + scale * target_frontier[i]
         else:
             out[i] = frontier_optimism * scale * math.exp(-sharpness * counts[targets[i]])

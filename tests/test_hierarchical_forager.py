@@ -17,7 +17,7 @@ from library_fixtures import (
 from mlmdp_marl.agents import HierarchicalForager, split_settings
 from mlmdp_marl.agents.hierarchical import CONDITIONS
 from mlmdp_marl.experience import Experience
-from mlmdp_marl.experiments.episodes import make_foragers, play_foragers
+from mlmdp_marl.experiments.episodes import FLAT_KINDS, make_foragers, play_foragers
 from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
@@ -57,7 +57,8 @@ def test_actions_are_valid_and_follow_the_passive_support(condition, form) -> No
         isinstance(f.act(np.int64(0), libraries[a].view()), int) for a, f in foragers.items()
     )
     library = libraries[agents[0]]
-    assert library.n_seen > 15 and len(library.view().layers) == 3
+    layers = 1 if condition in FLAT_KINDS else 3  # explore and passive get flat libraries
+    assert library.n_seen > 15 and len(library.view().layers) == layers
 
 
 def test_observe_counts_the_visit_and_returns_the_transition(grown) -> None:

@@ -210,6 +210,7 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
     if not view.layers:
         for forager in foragers:
             forager._offsets = forager._weights = forager._full_z = _EMPTY
+            forager._moves_weights = False
             forager._scale = forager._higher_scale = 1.0
         return
     base = view.layers[0]
@@ -239,6 +240,8 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
     for k, forager in enumerate(foragers):
         forager._offsets = offsets[k]
         forager._weights = weights[k]
+        # a visit moves a weight between recompositions (own counts, base novelty)
+        forager._moves_weights = forager._beta > 0.0 and not forager._shared
         forager._scale = float(scales[k])
         forager._higher_scale = float(higher_scales[k])
         forager._full_z = None if far[k] else _EMPTY  # None: solve Z w before reading it
@@ -312,6 +315,7 @@ class HierarchicalForager:
         self._since_refresh = 0
         self._here = 0
         self._offsets = self._weights = _EMPTY
+        self._moves_weights = False
         self._scale = self._higher_scale = 1.0
         self._instruction: np.ndarray | None = None
         self._hl_desirability: np.ndarray | None = None
@@ -373,22 +377,19 @@ class HierarchicalForager:
         """Count the visit to ``observation_next`` and return the transition for the library."""
         state = self._state(observation, "observation")
         state_next = self._state(observation_next, "observation_next")
-        self.counts[state_next] += 1.0
+        counts = self.counts
+        count = counts.item(state_next) + 1.0
+        counts[state_next] = count
         self._since_refresh += 1
-        if (
-            self._beta > 0.0
-            and not self._shared
-            and view is not None
-            and view.version == self._version
-            and self._weights.size
-        ):
-            local = int(view.local_index[state_next])
+        if self._moves_weights and view is not None and view.version == self._version:
+            local = view.local_index.item(state_next)
             if local >= 0:
-                count = self._count_source(view)[state_next]
-                old = self._weights[local]
-                self._weights[local] = copy_weight(self._offsets[local], count, self._beta)
-                if self._full_z is not _EMPTY and old != self._weights[local]:
-                    self._far_update(view, local, self._weights[local] - old)
+                weights = self._weights
+                old = weights.item(local)
+                new = copy_weight(self._offsets.item(local), count, self._beta)
+                weights[local] = new
+                if self._full_z is not _EMPTY and old != new:
+                    self._far_update(view, local, new - old)
         return Experience(state, state_next, float(reward))
 
     # ------------------------------------------------------------------ reads (tests, tools)
