@@ -474,34 +474,7 @@ def behaviour_index(
 
 
 @njit(cache=True)
-def next_state_index(
-    probs: np.ndarray,
-    store: np.ndarray,
-    slots: np.ndarray,
-    full: np.ndarray,
-    local: np.ndarray,
-    target_frontier: np.ndarray,
-    weights: np.ndarray,
-    scale: float,
-    counts: np.ndarray,
-    targets: np.ndarray,
-    frontier_optimism: float,
-    sharpness: float,
-    passive_weight: float,
-    uniform: float,
-) -> int:
-    """:func:`behaviour_index` of :func:`target_desirability` in one call (the hot path)."""
-    z = target_desirability(
-        store,
-        slots,
-        full,
-        local,
-        target_frontier,
-        weights,
-        scale,
-        counts,
-        targets,
-        frontier_optimism,
-        sharpness,
-    )
-    return behaviour_index(probs, z, passive_weight, uniform)
+def next_state_index(probs: np.ndarray, passive_weight: float, uniform: float, *at_targets):
+    """:func:`behaviour_index` of :func:`target_desirability` in one call (the hot path):
+    ``at_targets`` are :func:`target_desirability`'s arguments, in its order."""
+    return behaviour_index(probs, target_desirability(*at_targets), passive_weight, uniform)

@@ -202,6 +202,8 @@ def test_target_desirability_rows_full_vector_and_frontier() -> None:
     for uniform in (0.0, 0.3, 0.7, 0.99):
         assert next_state_index(
             probs,
+            0.0,
+            uniform,
             store,
             slots,
             np.zeros(0),
@@ -213,6 +215,4 @@ def test_target_desirability_rows_full_vector_and_frontier() -> None:
             targets,
             0.5,
             1.5,
-            0.0,
-            uniform,
         ) == behaviour_index(probs, z, 0.0, uniform)

@@ -350,6 +350,8 @@ class HierarchicalForager:
         full = self._full_z
         index = next_state_index(
             table.probs,
+            self._alpha,
+            self.rng.random(),
             self._basis.store if self._basis is not None else _NO_ROWS,
             table.slots,
             full if full is not None else self._full(view),
@@ -361,8 +363,6 @@ class HierarchicalForager:
             table.targets,
             self._optimism,
             self._beta,
-            self._alpha,
-            self.rng.random(),
         )
         return table.actions[index]
 
