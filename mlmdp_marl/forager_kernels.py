@@ -45,6 +45,7 @@ __all__ = [
     "layer_desirabilities",
     "higher_layers",
     "near_max",
+    "base_range_scaled",
     "novelty_row",
     "composed_row",
     "row_products",
@@ -353,6 +354,41 @@ def higher_layers(
                 u_one[k] = upper
         factor[k] = composed_row(memberships[0], upper, kappa)
     return factor, u_one, scale_one
+
+
+@njit(cache=True)
+def base_range_scaled(
+    log_weights: np.ndarray,
+    rows: np.ndarray,
+    here: np.ndarray,
+    frontier: np.ndarray,
+    membership: np.ndarray,
+):
+    """Range scaling at the base layer for K foragers from their copy-basis rows.
+
+    Args:
+        log_weights: (K, n) log copy weights; rows: (K, n) the copy basis' row at each
+            forager's state; here: (K,) those states (local); frontier: (n,) z_frontier;
+            membership: (n, m) the base layer's subtask membership (m may be 0).
+
+    Returns:
+        (log weights (K, n), scales (K,), far (K,) bool): a far row's z at the forager from its
+        row is below ``LOW_DESIRABILITY`` at shift 0, so its desirable copies may be beyond the
+        row's range; it is returned unscaled for the caller to scale with a whole solve
+        (:func:`range_scaled`); ``near_max`` of each row is :func:`near_max`.
+    """
+    k_rows = log_weights.shape[0]
+    out = log_weights.copy()
+    scales = np.ones(k_rows)
+    far = np.zeros(k_rows, dtype=np.bool_)
+    for k in range(k_rows):
+        spot = here[k]
+        if row_z(rows[k], log_weights[k], 0.0, frontier[spot]) < LOW_DESIRABILITY:
+            far[k] = True
+            continue
+        best = near_max(membership, log_weights[k], spot)
+        out[k], scales[k] = range_scaled_row(log_weights[k], rows[k], frontier[spot], best)
+    return out, scales, far
 
 
 @njit(cache=True)

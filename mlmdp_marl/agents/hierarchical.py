@@ -43,7 +43,7 @@ from mlmdp_marl.agents.tables import basis_rows, row_store, state_table
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.forager_kernels import (
     LOG_TOP,
-    LOW_DESIRABILITY,
+    base_range_scaled,
     copy_weight,
     copy_weights,
     draw_index,
@@ -52,9 +52,7 @@ from mlmdp_marl.forager_kernels import (
     next_state_index,
     novelty_log_weights,
     range_scaled,
-    range_scaled_row,
     row_products,
-    row_z,
     target_desirability,
 )
 from mlmdp_marl.online import layer_desirability
@@ -219,22 +217,26 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
     beta = base_sharpness(first.condition, first.config)
     log_w, higher_scales = task_log_weights(view, counts, here, first.condition, first.config)
     scales = np.ones(len(foragers))
-    far = [False] * len(foragers)
+    far = np.zeros(len(foragers), dtype=bool)
     inside = np.flatnonzero(here >= 0)
     if inside.size:
-        rows = basis_rows(base).rows(here[inside])
-        frontier = base.frontier_desirability
         membership0 = kernel_inputs(view)[4]
-        for i, k in enumerate(inside):
+        spots = here[inside]
+        scaled, scales[inside], far[inside] = base_range_scaled(
+            log_w[inside],
+            basis_rows(base).rows(spots),
+            spots,
+            base.frontier_desirability,
+            membership0,
+        )
+        log_w[inside] = scaled
+        for k in inside[far[inside]]:  # the desirable copies may be beyond the rows' range
             spot = int(here[k])
-            near = near_max(membership0, log_w[k], spot)
-            if row_z(rows[i], log_w[k], 0.0, frontier[spot]) >= LOW_DESIRABILITY:
-                log_w[k], scales[k] = range_scaled_row(log_w[k], rows[i], frontier[spot], near)
-            else:  # the desirable copies may be beyond the row's range: solve z whole
-                far[k] = True
-                log_w[k], scales[k] = range_scaled(
-                    log_w[k], _solved_z_here(base, spot, log_w[k]), near
-                )
+            log_w[k], scales[k] = range_scaled(
+                log_w[k],
+                _solved_z_here(base, spot, log_w[k]),
+                near_max(membership0, log_w[k], spot),
+            )
     offsets = log_w + beta * counts
     weights = copy_weights(offsets, counts, beta)
     for k, forager in enumerate(foragers):
