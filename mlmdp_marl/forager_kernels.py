@@ -48,7 +48,6 @@ __all__ = [
     "base_range_scaled",
     "novelty_row",
     "composed_row",
-    "row_products",
     "controlled_row",
     "target_desirability",
     "behaviour_index",
@@ -101,15 +100,6 @@ def novelty_log_weights(counts: np.ndarray, sharpness: float) -> np.ndarray:
     out = np.empty(counts.shape)
     for k in range(counts.shape[0]):
         out[k] = novelty_row(counts[k], sharpness)
-    return out
-
-
-@njit(cache=True)
-def row_products(rows: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """rows @ matrix, (K, p) @ (p, q) -> (K, q), one vector-matrix product per row."""
-    out = np.empty((rows.shape[0], matrix.shape[1]))
-    for k in range(rows.shape[0]):
-        out[k] = np.dot(np.ascontiguousarray(rows[k]), matrix)
     return out
 
 

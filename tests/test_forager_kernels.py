@@ -25,7 +25,6 @@ from mlmdp_marl.forager_kernels import (
     layer_desirabilities,
     next_state_index,
     novelty_log_weights,
-    row_products,
     target_desirability,
 )
 
@@ -86,16 +85,6 @@ def test_composed_log_factor_is_kappa_log_drive_over_peak(seed, kappa) -> None:
     assert np.all(got <= 0)
 
 
-@settings(max_examples=40, deadline=None)
-@given(
-    rows=arrays(np.float64, st.tuples(st.integers(1, 4), st.integers(1, 6)), elements=positive),
-    data=st.data(),
-)
-def test_row_products_are_matrix_products(rows, data) -> None:
-    matrix = data.draw(arrays(np.float64, (rows.shape[1], 5), elements=positive))
-    np.testing.assert_allclose(row_products(rows, matrix), rows @ matrix, rtol=1e-13)
-
-
 def test_layer_desirabilities_are_z_equals_Zw_plus_scaled_frontier() -> None:
     rng = np.random.default_rng(3)
     basis, frontier = rng.random((6, 6)), rng.random(6)
@@ -121,7 +110,6 @@ def test_a_batch_is_its_rows_alone_bit_for_bit(seed) -> None:
         novelty_log_weights(counts, 3.0),
         copy_weights(log_w, counts, 0.7),
         composed_log_factor(membership, upper, 20.0),
-        row_products(counts, membership),
         layer_desirabilities(basis, frontier, log_w, scales),
     ]
     for row in range(k):
@@ -129,7 +117,6 @@ def test_a_batch_is_its_rows_alone_bit_for_bit(seed) -> None:
             novelty_log_weights(counts[row : row + 1], 3.0),
             copy_weights(log_w[row : row + 1], counts[row : row + 1], 0.7),
             composed_log_factor(membership, upper[row : row + 1], 20.0),
-            row_products(counts[row : row + 1], membership),
             layer_desirabilities(basis, frontier, log_w[row : row + 1], scales[row : row + 1]),
         ]
         for together, single in zip(batch, alone, strict=True):

@@ -52,12 +52,11 @@ from mlmdp_marl.forager_kernels import (
     next_state_index,
     novelty_log_weights,
     range_scaled,
-    row_products,
     target_desirability,
 )
 from mlmdp_marl.online import layer_desirability
 
-__all__ = ["CONDITIONS", "HierarchicalForager", "layer_positions", "recompose"]
+__all__ = ["CONDITIONS", "HierarchicalForager", "recompose", "recompose_due"]
 
 CONDITIONS = ("passive", "explore", "hier", "online")
 _INT64 = np.int64
@@ -74,39 +73,6 @@ def base_sharpness(condition: str, config: ForagerConfig) -> float:
 def composes_weights(condition: str, config: ForagerConfig) -> bool:
     """True if the higher layers multiply the base copy weights (the weights form)."""
     return config.hierarchy == "weights" and condition in ("hier", "online")
-
-
-def layer_positions(view: object, here: np.ndarray) -> list[np.ndarray]:
-    """Each forager's most likely state at every layer, from its layer-0 state (-1: none).
-
-    Layer l >= 1: argmax of the soft occupancy ``p_l = p_{l-1} O_{l-1}`` (O = column-normalised
-    D; ``p_1`` is the occupancy row of the forager's state, or the column sums when the state
-    is not modelled); -1 where ``p_l`` is empty or all zero. (For tools and tests; the
-    recomposition computes the same inside :func:`~mlmdp_marl.forager_kernels.higher_layers`.)
-
-    Args:
-        view: a library view.
-        here: (K,) local layer-0 states, -1 where not modelled.
-
-    Returns:
-        one (K,) int64 array per layer of ``view``.
-    """
-    here = np.asarray(here, dtype=np.int64)
-    positions = [here]
-    p = None
-    for layer in range(1, len(view.layers)):
-        occupancy = np.ascontiguousarray(view.occupancy[layer - 1])
-        if p is None:
-            p = np.where((here >= 0)[:, None], occupancy[np.maximum(here, 0)], occupancy.sum(0))
-        else:
-            p = row_products(np.ascontiguousarray(p), occupancy)
-        if p.shape[1] == 0:
-            positions.append(np.full(here.size, -1, dtype=np.int64))
-            continue
-        best = np.argmax(p, axis=1).astype(np.int64)
-        best[~(p.max(axis=1) > 0)] = -1
-        positions.append(best)
-    return positions
 
 
 def _scale(shift: float) -> float:
