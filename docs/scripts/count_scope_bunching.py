@@ -19,6 +19,7 @@ import numpy as np
 
 from mlmdp_marl.agents import split_settings
 from mlmdp_marl.experiments.episodes import make_env, make_foragers
+from mlmdp_marl.experiments.loop import step_loop
 from mlmdp_marl.experiments.runner import spawn_seeds
 
 
@@ -28,30 +29,20 @@ def run(seed: int, scope: str, steps: int, goal_mode: str, k: int) -> tuple[floa
     foragers, libraries = make_foragers(
         "online", env, seed, config=config, forager_config=behaviour, library="shared"
     )
-    library = next(iter(libraries.values()))
-    observations, _ = env.reset(seed=seed)
     agents = sorted(foragers)
-    distinct, together, goals = [], 0, 0
-    for _ in range(steps):
-        if not env.agents:
-            break
-        view = library.view()
-        actions = {a: foragers[a].act(observations[a], view) for a in agents}
-        observations_next, rewards, _, _, infos = env.step(actions)
-        for a in agents:
-            experience = foragers[a].observe(
-                observations[a], actions[a], rewards[a], observations_next[a], view
-            )
-            library.record(a, experience)
-            goals += rewards[a] > 0
-        library.commit()
+    distinct, together = [], 0
+
+    def rooms_apart(step, observations, actions, rewards, observations_next, infos) -> None:
+        nonlocal together
         rooms = {
             infos[a]["room"] if infos[a]["room"] >= 0 else ("door", int(observations_next[a]))
             for a in agents
         }
         distinct.append(len(rooms))
         together += len(rooms) == 1
-        observations = observations_next
+
+    record = step_loop(env, foragers, libraries, seed=seed, steps=steps, after_step=rooms_apart)
+    goals = sum(len(steps_of) for steps_of in record.goal_steps.values())
     return float(np.mean(distinct)), together / max(len(distinct), 1), int(goals)
 
 

@@ -19,6 +19,7 @@ from envs import rooms_foraging_v0
 from mlmdp_marl.agents import split_settings
 from mlmdp_marl.agents.hierarchical import HierarchicalForager
 from mlmdp_marl.experiments.episodes import library_for
+from mlmdp_marl.experiments.loop import step_loop
 
 
 def run(settings: dict, condition: str, seed: int, steps: int, n_rooms: int = 20):
@@ -29,21 +30,17 @@ def run(settings: dict, condition: str, seed: int, steps: int, n_rooms: int = 20
     agent = HierarchicalForager(
         "forager_0", n_states, condition=condition, config=behaviour, rng=seed + 1000
     )
-    observations, _ = env.reset(seed=seed)
-    goals, complete, started = 0, None, time.time()
-    for step in range(steps):
-        view = library.view()
-        action = agent.act(observations["forager_0"], view)
-        nxt, rewards, _, _, _ = env.step({"forager_0": action})
-        goals += rewards["forager_0"]
-        experience = agent.observe(
-            observations["forager_0"], action, rewards["forager_0"], nxt["forager_0"], view
-        )
-        library.record("forager_0", experience)
-        library.commit()
-        observations = nxt
-        if complete is None and library.n_seen == n_states:
-            complete = step
+    started = time.time()
+    record = step_loop(
+        env,
+        {"forager_0": agent},
+        {"forager_0": library},
+        seed=seed,
+        steps=steps,
+        n_states=n_states,
+    )
+    goals = len(record.goal_steps["forager_0"])
+    complete = record.coverage_step[0]
     return goals, library.n_seen, complete, time.time() - started
 
 
