@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib.util
 import json
 import os
 import platform
@@ -47,16 +46,8 @@ import pettingzoo  # noqa: E402
 
 from envs import rooms_foraging_v0  # noqa: E402
 
-
-def load_anchor():
-    """``benchmarks/anchor.py`` as a module (the folder is not a package)."""
-    spec = importlib.util.spec_from_file_location("benchmarks_anchor", _HERE / "anchor.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-anchor = load_anchor()
+sys.path.append(str(_HERE))  # benchmarks/ (after the packages): for anchor.py
+import anchor  # noqa: E402
 
 TARGET_RATIO = 2.0
 AGENT_COUNTS = (1, 4, 16)

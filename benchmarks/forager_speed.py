@@ -44,7 +44,6 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUM
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import datetime  # noqa: E402
-import importlib.util  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
@@ -71,15 +70,8 @@ N_ROOMS = 20
 ANCHOR_REPEATS = 5  # anchor runs per round: it is cheap, and more tries find a quiet moment
 
 
-def load_anchor():
-    """``benchmarks/anchor.py`` as a module (the folder is not a package)."""
-    spec = importlib.util.spec_from_file_location("benchmarks_anchor", _HERE / "anchor.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-anchor = load_anchor()
+sys.path.append(str(_HERE))  # benchmarks/ (after the packages): for anchor.py
+import anchor  # noqa: E402
 
 
 def blas_one_thread():
