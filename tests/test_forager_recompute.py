@@ -287,3 +287,32 @@ def test_flat_kinds_get_a_flat_library_and_behave_as_with_a_full_one() -> None:
     library = libraries["forager_0"]
     assert library.view().n_layers == 1 and library.n_seen > 10
     assert library.subtask_creators(0) == ()
+
+
+def test_foragers_sharing_one_library_may_behave_differently() -> None:
+    """Each forager reads its own ForagerConfig; a shared library does not impose one."""
+    env = rooms_env(n_agents=2)
+    library = library_for(env, SMALL_CONFIG)
+    n_states = env.unwrapped.layout.n_states
+    configs = {
+        "forager_0": ForagerConfig(novelty_sharpness=10.0, recompose_interval=3),
+        "forager_1": ForagerConfig(novelty_sharpness=0.5, instruction_sharpness=5.0),
+    }
+    foragers = {
+        a: HierarchicalForager(a, n_states, config=configs[a], rng=k)
+        for k, a in enumerate(sorted(configs))
+    }
+    play_foragers(
+        env, foragers, dict.fromkeys(foragers, library), seed=2, steps=300, checkpoints=[300]
+    )
+    view = library.view()
+    for agent, forager in foragers.items():
+        assert forager.config == configs[agent]
+        state = int(view.layers[0].states[7])
+        recompose(view, [forager], [state])  # alone, with its own config
+        check_against_reference(forager, view, state)
+    # the two configs give two different compositions of the same counts
+    twin = HierarchicalForager("forager_1", n_states, config=configs["forager_0"], rng=1)
+    twin.counts[:] = foragers["forager_1"].counts
+    recompose(view, [twin], [state])
+    assert not np.allclose(twin.offsets, foragers["forager_1"].offsets)
