@@ -459,15 +459,16 @@ def target_desirability(
     """z at the next states of one forager, (r,).
 
     A modelled next state has z = Z[i] . w + s z_frontier[i] (E9): from its copy-basis row
-    ``store[slots[i]]`` when ``full`` is empty, else ``full[local[i]]``, a whole Z w solved with
-    the layer's factorisation (used where the row's entries underflow: the desirable copies are
-    far). An unmodelled next state (the frontier) is worth ``frontier_optimism`` x s,
-    discounted by the forager's visits to it as its copy weight would be (E22).
+    ``store[slots[i]]`` when ``full`` is empty, else ``full[local[i]]``, the whole z = Z w +
+    s z_frontier solved with the layer's factorisation (used where the row's entries underflow:
+    the desirable copies are far). An unmodelled next state (the frontier) is worth
+    ``frontier_optimism`` x s, discounted by the forager's visits to it as its copy weight
+    would be (E22).
 
     Args:
         store: (rows, n) copy-basis rows of the base layer (:mod:`mlmdp_marl.agents.tables`).
         slots: (r,) the row of each next state in ``store``, -1 where not modelled.
-        full: (n,) Z w of the forager, or an empty array to use the rows.
+        full: (n,) the forager's whole z = Z w + s z_frontier, or an empty array (the rows).
         local: (r,) the next states' local indices, -1 where not modelled.
         target_frontier: (r,) frontier desirability at the next states.
         weights: (n,) the forager's copy weights; scale: its frontier scale s.
@@ -479,8 +480,10 @@ def target_desirability(
     for i in range(r):
         slot = slots[i]
         if slot >= 0:
-            z = full[local[i]] if full.size else np.dot(store[slot], weights)
-            out[i] = z + scale * target_frontier[i]
+            if full.size:  # Z w + s z_frontier, solved whole
+                out[i] = full[local[i]]
+            else:
+                out[i] = np.dot(store[slot], weights) + scale * target_frontier[i]
         else:
             out[i] = frontier_optimism * scale * math.exp(-sharpness * counts[targets[i]])
     return out

@@ -76,7 +76,7 @@ class OnlineConfig:
     seeds 100-102 of the 20-room task (docs/RESULTS.md; two rounds): r_i = -1, c_h = 3 here,
     alpha_p = 0, kappa = 20, beta_h = 300, beta_f = 3 for the forager. The proposals of our
     first specification (r_i = -0.1, alpha_p = 1/8, kappa = 10, beta_h = 10) reach about half
-    the goals; :data:`SPEC_DEFAULTS` holds them.
+    the goals; :data:`SPEC_DEFAULTS` holds them as flat settings (``split_settings``).
 
     Attributes:
         state_reward: r_i^0, the base interior reward per step.

@@ -196,9 +196,10 @@ def load(
     try:
         saved = header["config"]
         if header.get("schema_version", 0) < 3:  # the combined settings of library and foragers
-            saved_config = split_settings(
-                {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
-            )[0]
+            saved_config, legacy_forager = split_settings(
+                {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()},
+                legacy=True,
+            )
         else:
             saved_config = OnlineConfig.from_dict(saved)
     except (TypeError, ValueError, AttributeError) as error:
@@ -255,6 +256,10 @@ def load(
             )
             for agent, values in header.get("forager_configs", {}).items()
         }
+        if header["schema_version"] < 3:  # one combined config: every member's behaviour
+            library.forager_configs = {
+                agent: legacy_forager for agent in library._agents if agent not in library._map_only
+            }
     except (TypeError, ValueError, AttributeError) as error:
         raise ValueError(f"{name} holds an invalid forager config: {error}") from error
     if any(agent not in library._agents for agent in library.forager_configs):

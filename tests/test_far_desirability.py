@@ -105,3 +105,42 @@ def test_a_forager_far_from_novelty_walks_towards_it(condition: str) -> None:
     assert np.all((0 < z_next) & (z_next < np.inf))
     # A passive walk would be within about +-30 cells after 200 steps; the gradient wins.
     assert layout.cell_of(state)[1] - 60 > 100
+
+
+def test_a_far_forager_next_to_the_frontier_reads_z_once() -> None:
+    """Far mode on a map learned in part: z = Z w + s z_frontier, the frontier term once."""
+    from test_forager_recompute import dense_copy_basis
+
+    from mlmdp_marl.agents.tables import state_table
+    from mlmdp_marl.experience import Experience
+
+    env = grid_foraging_v0.parallel_env(layout=CORRIDOR, max_cycles=400)
+    env.reset(seed=0)
+    layout = env.unwrapped.layout
+    library = library_for(env, OnlineConfig())
+    agent = sorted(env.unwrapped.possible_agents)[0]
+    cells = [layout.state_of(1, c) for c in range(1, 401)]  # 400 of the 600 cells
+    for state in cells:
+        library.record(agent, Experience(state, state))
+    for _ in range(40):
+        library.commit()
+    view = library.view()
+    base = view.layers[0]
+    assert base.n_interior == 400 and base.frontier_desirability.max() > 0
+    forager = HierarchicalForager(agent, layout.n_states, condition="explore", rng=0)
+    forager.counts[: layout.state_of(1, 300)] = 400.0  # novelty only near the frontier
+    state = layout.state_of(1, 20)
+    forager.act(np.int64(state), view)
+    assert forager._far  # the desirable copies are hundreds of nats away
+    for _ in range(5):  # a few visits: the whole z is kept up to date column by column
+        action = forager.act(np.int64(state), view)
+        nxt = int(layout.move_table[state, action])
+        forager.observe(np.int64(state), action, 0.0, np.int64(nxt), view)
+        state = nxt
+    table = state_table(view, state)
+    modelled = table.local >= 0
+    z_reference = dense_copy_basis(base) @ forager.weights
+    z_reference += forager.frontier_scale * base.frontier_desirability
+    np.testing.assert_allclose(
+        forager._targets_z(view, table)[modelled], z_reference[table.local[modelled]], rtol=1e-9
+    )

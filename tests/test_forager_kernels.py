@@ -184,7 +184,8 @@ def test_target_desirability_rows_full_vector_and_frontier() -> None:
     z_full = target_desirability(
         store, slots, full, local, frontier, weights, 2.0, counts, targets, 0.5, 1.5
     )
-    np.testing.assert_allclose(z_full, [9.0 + 0.2, want[1], 7.0 + 0.4], rtol=1e-14)
+    # the whole vector already holds Z w + s z_frontier: read as it is
+    np.testing.assert_allclose(z_full, [9.0, want[1], 7.0], rtol=1e-14)
     probs = np.array([0.25, 0.25, 0.5])
     for uniform in (0.0, 0.3, 0.7, 0.99):
         assert next_state_index(

@@ -316,3 +316,56 @@ def test_foragers_sharing_one_library_may_behave_differently() -> None:
     twin.counts[:] = foragers["forager_1"].counts
     recompose(view, [twin], [state])
     assert not np.allclose(twin.offsets, foragers["forager_1"].offsets)
+
+
+@pytest.mark.parametrize("scope", ["agent", "shared"])
+def test_a_copied_forager_continues_as_the_original(scope) -> None:
+    """Pickled (or deep-copied) between two recompositions, a forager goes on as if not."""
+    import pickle
+
+    from mlmdp_marl.experiments.loop import step_loop
+
+    runs = []
+    for copy_at in (None, 404):
+        env = rooms_env(n_agents=1)
+        library = library_for(env, SMALL_CONFIG)
+        forager = HierarchicalForager(
+            "forager_0",
+            env.unwrapped.layout.n_states,
+            config=ForagerConfig(count_scope=scope, recompose_interval=10),
+            rng=3,
+        )
+        holder = {"forager_0": forager}
+
+        def swap(step, *rest, holder=holder, copy_at=copy_at):
+            if step == copy_at:
+                holder["forager_0"].__dict__.update(
+                    pickle.loads(pickle.dumps(holder["forager_0"])).__dict__
+                )
+
+        step_loop(env, holder, {"forager_0": library}, seed=3, steps=800, after_step=swap)
+        runs.append((forager.counts.tobytes(), forager.weights.tobytes()))
+    assert runs[0] == runs[1]
+
+
+def test_observe_refuses_bad_input_before_changing_anything() -> None:
+    env = rooms_env(n_agents=1)
+    foragers, libraries = make_foragers("online", env, 0, config=SMALL_CONFIG)
+    play_foragers(env, foragers, libraries, seed=0, steps=50, checkpoints=[50])
+    forager, view = foragers["forager_0"], libraries["forager_0"].view()
+    state = int(view.layers[0].states[0])
+    before = (forager.counts.copy(), forager.weights.copy(), forager._since_refresh)
+    for kwargs, error, word in [
+        ({"reward": "x"}, TypeError, "reward"),
+        ({"reward": None}, TypeError, "reward"),
+        ({"reward": float("nan")}, ValueError, "reward"),
+        ({"action": "zz"}, TypeError, "action"),
+        ({"action": True}, TypeError, "action"),
+        ({"view": "garbage"}, TypeError, "view"),
+    ]:
+        args = {"action": 0, "reward": 0.0, "view": view, **kwargs}
+        with pytest.raises(error, match=word):
+            forager.observe(state, args["action"], args["reward"], state, args["view"])
+        np.testing.assert_array_equal(forager.counts, before[0])
+        np.testing.assert_array_equal(forager.weights, before[1])
+        assert forager._since_refresh == before[2]

@@ -497,8 +497,10 @@ def test_forager_config_round_trips_and_settings_split_by_field() -> None:
     assert library == OnlineConfig(state_reward=-0.3, mixture_basis=True)
     assert forager == ForagerConfig(novelty_sharpness=100.0, hierarchy="mixture")
     # a schema-2 style flat dict: higher_interval was both the library's and the forager's
-    library, forager = split_settings({"higher_interval": 7})
+    library, forager = split_settings({"higher_interval": 7}, legacy=True)
     assert library.higher_interval == 7 and forager.recompose_interval == 7
+    library, forager = split_settings({"higher_interval": 7})  # the library's alone
+    assert library.higher_interval == 7 and forager.recompose_interval == 10
     with pytest.raises(ValueError, match="bogus"):
         split_settings({"bogus": 1})
 

@@ -109,11 +109,11 @@ FORAGER_FIELDS = tuple(f.name for f in fields(ForagerConfig))
 """The names of a forager's settings."""
 
 
-def split_settings(settings: dict | None = None):
+def split_settings(settings: dict | None = None, *, legacy: bool = False):
     """A flat dict of settings as (OnlineConfig, ForagerConfig), each key to the config that
-    has it. ``hierarchy="mixture"`` also sets the library's ``mixture_basis``. The names of
-    the combined config of checkpoints of schema 2 are accepted (``higher_interval`` there was
-    the forager's ``recompose_interval`` too).
+    has it. ``hierarchy="mixture"`` also sets the library's ``mixture_basis``. ``legacy``: the
+    combined config of checkpoints of schema 2, where ``higher_interval`` was also the
+    forager's ``recompose_interval``.
 
     Raises:
         ValueError: a key neither config has, or a value either config refuses.
@@ -132,6 +132,6 @@ def split_settings(settings: dict | None = None):
     forager = {k: v for k, v in settings.items() if k in FORAGER_FIELDS}
     if settings.get("hierarchy") == "mixture":
         library.setdefault("mixture_basis", True)
-    if "higher_interval" in settings:
+    if legacy and "higher_interval" in settings:
         forager.setdefault("recompose_interval", settings["higher_interval"])
     return OnlineConfig(**library), ForagerConfig(**forager)

@@ -133,17 +133,15 @@ def higher_desirabilities(
 
 def task_log_weights(
     view: object, counts: np.ndarray, here: np.ndarray, condition: str, config: ForagerConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """The base copy weights' logs before range scaling, (K, n_0), and the layer-1 scales.
+) -> np.ndarray:
+    """The base copy weights' logs before range scaling, (K, n_0).
 
     Novelty (E22) and, in the weights form, kappa log(M_0 u^1 / max) from the higher layers.
     """
     log_w = novelty_log_weights(counts, base_sharpness(condition, config))
-    scales = np.ones(counts.shape[0])
     if composes_weights(condition, config) and len(view.layers) >= 2 and view.n_subtasks(0) >= 2:
-        factor, _, scales = higher_desirabilities(view, counts, here, config)
-        log_w += factor
-    return log_w, scales
+        log_w += higher_desirabilities(view, counts, here, config)[0]
+    return log_w
 
 
 def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Sequence[int]):
@@ -173,15 +171,16 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
         forager._hl_desirability = None
     if not view.layers:
         for forager in foragers:
-            forager._offsets = forager._weights = forager._full_z = _EMPTY
-            forager._moves_weights = False
-            forager._scale = forager._higher_scale = 1.0
+            forager._offsets = forager._weights = _EMPTY
+            forager._moves_weights = forager._far = False
+            forager._full_z = None
+            forager._scale = 1.0
         return
     base = view.layers[0]
     counts = np.stack([f._count_source(view)[base.states] for f in foragers])
     here = np.asarray(view.local_index[np.asarray(states, dtype=np.int64)], dtype=np.int64)
     beta = base_sharpness(first.condition, first.config)
-    log_w, higher_scales = task_log_weights(view, counts, here, first.condition, first.config)
+    log_w = task_log_weights(view, counts, here, first.condition, first.config)
     scales = np.ones(len(foragers))
     far = np.zeros(len(foragers), dtype=bool)
     inside = np.flatnonzero(here >= 0)
@@ -211,8 +210,8 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
         # a visit moves a weight between recompositions (own counts, base novelty)
         forager._moves_weights = forager._beta > 0.0 and not forager._shared
         forager._scale = float(scales[k])
-        forager._higher_scale = float(higher_scales[k])
-        forager._full_z = None if far[k] else _EMPTY  # None: solve Z w before reading it
+        forager._far = bool(far[k])  # z solved whole (when next read), not from rows
+        forager._full_z = None
 
 
 def solved_desirability(base: object, weights: np.ndarray, scale: float) -> np.ndarray:
@@ -284,10 +283,11 @@ class HierarchicalForager:
         self._here = 0
         self._offsets = self._weights = _EMPTY
         self._moves_weights = False
-        self._scale = self._higher_scale = 1.0
+        self._far = False
+        self._scale = 1.0
         self._instruction: np.ndarray | None = None
         self._hl_desirability: np.ndarray | None = None
-        self._full_z: np.ndarray | None = _EMPTY
+        self._full_z: np.ndarray | None = None  # far: z = Z w + s z_f, None until solved
         self._view: object = _UNBOUND
 
     def __getstate__(self) -> dict:
@@ -315,14 +315,13 @@ class HierarchicalForager:
             from mlmdp_marl.agents.mixture import mixture_choice
 
             return table.actions[mixture_choice(self, view, table, self._targets_z(view, table))]
-        full = self._full_z
         index = next_state_index(
             table.probs,
             self._alpha,
             self.rng.random(),
             self._basis.store if self._basis is not None else _NO_ROWS,
             table.slots,
-            full if full is not None else self._full(view),
+            self._full(view) if self._far else _EMPTY,
             table.local,
             table.frontier,
             self._weights,
@@ -345,6 +344,22 @@ class HierarchicalForager:
         """Count the visit to ``observation_next`` and return the transition for the library."""
         state = self._state(observation, "observation")
         state_next = self._state(observation_next, "observation_next")
+        if type(reward) is not float or not math.isfinite(reward):
+            reward = _checked_reward(reward, self.agent_id)
+        if type(action) is not int and (
+            isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer))
+        ):
+            raise TypeError(
+                f"action must be an int; got {type(action).__name__} for {self.agent_id}"
+            )
+        if view is None:  # the view it acted on, if any
+            view = None if self._view is _UNBOUND else self._view
+        elif view is not self._view and not hasattr(view, "local_index"):
+            raise TypeError(
+                f"view must be a library view or None; got {type(view).__name__} for "
+                f"{self.agent_id}"
+            )
+        # nothing is changed before this line
         counts = self.counts
         count = counts.item(state_next) + 1.0
         counts[state_next] = count
@@ -356,9 +371,9 @@ class HierarchicalForager:
                 old = weights.item(local)
                 new = copy_weight(self._offsets.item(local), count, self._beta)
                 weights[local] = new
-                if self._full_z is not _EMPTY and old != new:
+                if self._far and old != new:
                     self._far_update(view, local, new - old)
-        return Experience(state, state_next, float(reward))
+        return Experience(state, state_next, reward)
 
     # ------------------------------------------------------------------ reads (tests, tools)
     @property
@@ -393,7 +408,7 @@ class HierarchicalForager:
         return target_desirability(
             row_store(view),
             table.slots,
-            self._full(view),
+            self._full(view) if self._far else _EMPTY,
             table.local,
             table.frontier,
             self._weights,
@@ -413,7 +428,7 @@ class HierarchicalForager:
         self._full_z = self._full_z + column * change
 
     def _full(self, view: object) -> np.ndarray:
-        """Z w solved whole when the forager is far from its desirable copies, else empty."""
+        """z = Z w + s z_frontier solved whole (a far forager), shape (n_0,)."""
         if self._full_z is None:
             self._full_z = solved_desirability(view.layers[0], self._weights, self._scale)
         return self._full_z
@@ -422,8 +437,7 @@ class HierarchicalForager:
         """Count scope "shared": the weights follow every forager's visits, by the same rule."""
         counts = view.shared_counts[view.layers[0].states]
         self._weights = copy_weights(self._offsets[None], counts[None], self._beta)[0]
-        if self._full_z is not _EMPTY:
-            self._full_z = None  # solved whole when next read
+        self._full_z = None  # a far forager's z is solved whole when next read
 
     def _count_source(self, view: object) -> np.ndarray:
         return view.shared_counts if self.config.count_scope == "shared" else self.counts
@@ -472,6 +486,16 @@ class HierarchicalForager:
         self._basis = basis_rows(base) if base is not None else None
         self._optimism = float(view.config.frontier_optimism)
         self._counts_read = self._count_source(view)
+
+
+def _checked_reward(reward: object, agent_id: str) -> float:
+    """``reward`` as a finite float, or a TypeError/ValueError naming it."""
+    if isinstance(reward, (bool, np.bool_)) or not isinstance(reward, (int, float, np.number)):
+        raise TypeError(f"reward must be a number; got {type(reward).__name__} for {agent_id}")
+    value = float(reward)
+    if not math.isfinite(value):
+        raise ValueError(f"reward must be finite; got {reward!r} for {agent_id}")
+    return value
 
 
 def recompose_due(view: object, foragers: Sequence[HierarchicalForager], observations) -> int:

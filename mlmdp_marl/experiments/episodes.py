@@ -168,6 +168,8 @@ def make_foragers(
     if kind in ("online", "explore", "hier", "passive"):
         config = library_config(config or OnlineConfig(), library, kind)
         behaviour = ForagerConfig() if forager_config is None else forager_config
+        if behaviour.hierarchy == "mixture" and kind in ("online", "hier"):
+            config = dataclasses.replace(config, mixture_basis=True)  # Z_T, which it reads
         one = library in ("shared", "newcomer-fresh")
         shared = library_for(env, config) if one else None
         for a in agents:
