@@ -214,3 +214,23 @@ def main() -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def git_commit(*paths: str) -> str | None:
+    """The checkout's commit, with ``+dirty`` when the tracked files (only ``paths``, if
+    given) have changes; None outside a git checkout. For the benchmarks' JSON records."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    status = ["git", "status", "--porcelain", "--untracked-files=no", "--", *paths]
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            status, cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit + ("+dirty" if dirty else "")

@@ -30,7 +30,6 @@ import datetime
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -92,32 +91,6 @@ def measure(n_agents: int, steps: int, rounds: int, seed: int) -> dict[str, obje
     }
 
 
-def git_commit() -> str | None:
-    """The checkout's commit, with ``+dirty`` when ``envs/`` or this file has changes."""
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=_ROOT, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            [
-                "git",
-                "status",
-                "--porcelain",
-                "--",
-                "envs",
-                "benchmarks/env_speed.py",
-                "benchmarks/anchor.py",
-            ],
-            cwd=_ROOT,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return commit + ("+dirty" if dirty else "")
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=5_000, help="steps per round")
@@ -171,7 +144,9 @@ def main(argv: list[str] | None = None) -> int:
             "targeted_agent_counts": list(TARGETED),
             "results": results,
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "git_commit": git_commit(),
+            "git_commit": anchor.git_commit(
+                "envs", "benchmarks/env_speed.py", "benchmarks/anchor.py"
+            ),
             "load_average_before": [round(x, 2) for x in load_before],
             "load_average_after": [round(x, 2) for x in load_after],
             "cpu_count": os.cpu_count(),

@@ -39,7 +39,7 @@ import numpy as np
 
 from mlmdp_marl.agents.base import as_generator, check_agent_id
 from mlmdp_marl.agents.config import ForagerConfig
-from mlmdp_marl.agents.tables import basis_rows, row_store, state_table
+from mlmdp_marl.agents.tables import basis_rows, state_table
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.forager_kernels import (
     LOG_TOP,
@@ -316,20 +316,7 @@ class HierarchicalForager:
 
             return table.actions[mixture_choice(self, view, table, self._targets_z(view, table))]
         index = next_state_index(
-            table.probs,
-            self._alpha,
-            self.rng.random(),
-            self._basis.store if self._basis is not None else _NO_ROWS,
-            table.slots,
-            self._full(view) if self._far else _EMPTY,
-            table.local,
-            table.frontier,
-            self._weights,
-            self._scale,
-            self._counts_read,
-            table.targets,
-            self._optimism,
-            self._beta,
+            table.probs, self._alpha, self.rng.random(), *self._at_targets(view, table)
         )
         return table.actions[index]
 
@@ -399,25 +386,32 @@ class HierarchicalForager:
         """z of the composed task at the next states of ``state``, shape (r,), as ``act`` reads
         it (after the recomposition that ``act`` would do first)."""
         state = self._state(state, "state")
+        if view is not self._view:
+            self._bind(view)
         if view.version != self._version or self._since_refresh >= self.config.recompose_interval:
             recompose(view, [self], [state])
         return self._targets_z(view, state_table(view, state))
 
     # ------------------------------------------------------------------ internals
-    def _targets_z(self, view: object, table: object) -> np.ndarray:
-        return target_desirability(
-            row_store(view),
+    def _at_targets(self, view: object, table: object) -> tuple:
+        """The arguments of :func:`~mlmdp_marl.forager_kernels.target_desirability` at
+        ``table``'s next states (``view`` bound)."""
+        return (
+            self._basis.store if self._basis is not None else _NO_ROWS,
             table.slots,
             self._full(view) if self._far else _EMPTY,
             table.local,
             table.frontier,
             self._weights,
             self._scale,
-            self._count_source(view),
+            self._counts_read,
             table.targets,
-            view.config.frontier_optimism,
+            self._optimism,
             self._beta,
         )
+
+    def _targets_z(self, view: object, table: object) -> np.ndarray:
+        return target_desirability(*self._at_targets(view, table))
 
     def _far_update(self, view: object, local: int, change: float) -> None:
         """z += Z[:, local] change: the whole z of a far forager after one weight changed (the

@@ -115,9 +115,6 @@ class StateTable:
     here: int
 
 
-_EMPTY = np.zeros((1, 1))
-
-
 def state_table(view: object, state: int) -> StateTable:
     """The :class:`StateTable` of ``state`` at ``view`` (cached on the base model)."""
     layers = view.layers
@@ -144,8 +141,3 @@ def state_table(view: object, state: int) -> StateTable:
         if cache is not None:
             cache[state] = table
     return table
-
-
-def row_store(view: object) -> np.ndarray:
-    """The base layer's row store (read after :func:`state_table`; a dummy without a model)."""
-    return basis_rows(view.layers[0]).store if view.layers else _EMPTY
