@@ -369,3 +369,21 @@ def test_observe_refuses_bad_input_before_changing_anything() -> None:
         np.testing.assert_array_equal(forager.counts, before[0])
         np.testing.assert_array_equal(forager.weights, before[1])
         assert forager._since_refresh == before[2]
+
+
+@pytest.mark.parametrize(
+    ("join_at", "word"),
+    [
+        ({"forager_9": 5}, "forager_9"),
+        ({"forager_0": -1}, "join_at"),
+        ({"forager_0": True}, "join_at"),
+    ],
+)
+def test_the_step_loop_refuses_a_bad_join_at(join_at, word) -> None:
+    from mlmdp_marl.experiments.loop import step_loop
+
+    env = rooms_env(n_agents=1)
+    foragers, libraries = make_foragers("online", env, 0, config=SMALL_CONFIG)
+    with pytest.raises(ValueError, match=word):
+        step_loop(env, foragers, libraries, seed=0, steps=5, join_at=join_at)
+    assert foragers["forager_0"].counts.sum() == 0 and libraries["forager_0"].n_seen == 0

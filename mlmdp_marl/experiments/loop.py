@@ -69,6 +69,10 @@ def step_loop(
     infos)`` runs after every step's commits. An agent the env drops (terminated or truncated)
     stops acting.
 
+    Raises:
+        ValueError: ``join_at`` naming an unknown forager or holding a step that is not an
+            int >= 0 (before anything is run).
+
     Args:
         env: a PettingZoo ``ParallelEnv`` whose agents are the keys of ``foragers``.
         foragers: agent_id -> forager (``act``/``observe``).
@@ -81,6 +85,15 @@ def step_loop(
     """
     libraries = libraries or {}
     agents = sorted(foragers)
+    for agent, step in (join_at or {}).items():
+        if agent not in foragers:
+            raise ValueError(f"join_at names {agent!r}, which is not in foragers {agents}")
+        if (
+            isinstance(step, (bool, np.bool_))
+            or not isinstance(step, (int, np.integer))
+            or step < 0
+        ):
+            raise ValueError(f"join_at[{agent!r}] must be an int >= 0; got {step!r}")
     join_at = {a: int((join_at or {}).get(a, 0)) for a in agents}
     unique: list = []
     for a in agents:
