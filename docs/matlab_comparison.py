@@ -2,7 +2,8 @@
 convention at a time.
 
 Run from the repository root: ``python docs/matlab_comparison.py``. Reads the reference numbers in
-``../shared/reference/matlab-hmlmdp/E_fourrooms_13x13_nmf_k4_RI0.1``.
+``tests/data/matlab-hmlmdp/E_fourrooms_13x13_nmf_k4_RI0.1`` (the package's copy of the public
+MATLAB code's numbers; its README says how they were made).
 
 Every variant uses the same NMF factors D (NMF_D.csv) unless it says otherwise, the goal `$` at
 (12, 12) with reward 7, R_I = -0.1 and lambda = 1. Reported per variant: the higher layer's
@@ -32,9 +33,9 @@ from mlmdp_marl.matlab_reference import (
 from mlmdp_marl.nmf import full_basis_block
 
 CASE = (
-    Path(__file__).resolve().parents[2]
-    / "shared"
-    / "reference"
+    Path(__file__).resolve().parents[1]
+    / "tests"
+    / "data"
     / "matlab-hmlmdp"
     / "E_fourrooms_13x13_nmf_k4_RI0.1"
 )

@@ -2,9 +2,9 @@
 
 Every rule by which a hierarchical forager turns its visit counts into behaviour lives here,
 once, compiled with numba; one forager is a batch of one. Each row of a batch is computed by
-the same loops in the same order whatever K is, so a forager's numbers do not depend on which
-other foragers were batched with it (tested bit for bit). Equations (the paper, Eq. 1-2, and
-``docs/algorithm.md``):
+the same row function whatever K is, so a forager's numbers do not depend on which other
+foragers were batched with it (tested bit for bit). Equations (the paper, Eq. 1-2, and
+``docs/DECISIONS.md``):
 
     copy weights (novelty)     log w_j = -beta (f_j - min f)                         (E22)
     composition (weights form) log w_j += kappa log( (M u)_j / max(M u) ),  M = row-normalised D

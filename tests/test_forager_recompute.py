@@ -387,3 +387,20 @@ def test_the_step_loop_refuses_a_bad_join_at(join_at, word) -> None:
     with pytest.raises(ValueError, match=word):
         step_loop(env, foragers, libraries, seed=0, steps=5, join_at=join_at)
     assert foragers["forager_0"].counts.sum() == 0 and libraries["forager_0"].n_seen == 0
+
+
+def test_recompose_refuses_a_batch_of_mixed_configs_before_changing_anything() -> None:
+    env = rooms_env(n_agents=2)
+    foragers, libraries = make_foragers("online", env, 1, config=SMALL_CONFIG)
+    play_foragers(env, foragers, libraries, seed=1, steps=60, checkpoints=[60])
+    view = libraries["forager_0"].view()
+    other = HierarchicalForager(
+        "forager_1", env.unwrapped.layout.n_states, config=ForagerConfig(novelty_sharpness=9.0)
+    )
+    first = foragers["forager_0"]
+    before = (first.weights.copy(), first._version, first._since_refresh)
+    state = int(view.layers[0].states[0])
+    with pytest.raises(ValueError, match="one config"):
+        recompose(view, [first, other], [state, state])
+    np.testing.assert_array_equal(first.weights, before[0])
+    assert (first._version, first._since_refresh) == before[1:]

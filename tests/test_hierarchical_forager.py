@@ -112,6 +112,11 @@ def test_bad_observations_are_rejected_by_name(grown, observation, error) -> Non
         ({"agent_id": "forager_0", "n_states": 39, "condition": "greedy"}, ValueError, "condition"),
         ({"agent_id": "forager_0", "n_states": 39, "rng": "seed"}, TypeError, "rng"),
         ({"agent_id": "forager_0", "n_states": 39, "rng": -1}, ValueError, "rng"),
+        (
+            {"agent_id": "forager_0", "n_states": 39, "config": {"novelty_sharpness": 1.0}},
+            TypeError,
+            "ForagerConfig",
+        ),
     ],
 )
 def test_constructor_checks_its_arguments(kwargs, error, word) -> None:

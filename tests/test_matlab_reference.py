@@ -24,7 +24,7 @@ from mlmdp_marl.matlab_reference import (
 )
 from mlmdp_marl.solve import optimal_policy
 
-# A copy of ../shared/reference/matlab-hmlmdp (cases A, C, E): numbers only, see its README.
+# The numbers of the public MATLAB HMLMDP code (cases A, C, E), kept in tests/data: see its README.
 REFERENCE = Path(__file__).resolve().parent / "data" / "matlab-hmlmdp"
 CASES = {
     "A": ("A_small_3x5", -1.0),

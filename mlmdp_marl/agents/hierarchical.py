@@ -17,7 +17,7 @@ online     exploration and hierarchy together (the paper's agent)
 =========  =========================================================================
 
 Forms (``config.hierarchy``): ``"weights"`` composes the lower task by multiplying its copy
-weights with the higher layer's desirability (``docs/algorithm.md``); ``"mixture"`` is the
+weights with the higher layer's desirability (docs/DECISIONS.md); ``"mixture"`` is the
 paper's Eq. 2 with the hierarchical component driven by the instruction (E17) of an
 activated subtask (:mod:`mlmdp_marl.agents.mixture`).
 
@@ -39,6 +39,7 @@ import numpy as np
 
 from mlmdp_marl.agents.base import as_generator, check_agent_id
 from mlmdp_marl.agents.config import ForagerConfig
+from mlmdp_marl.agents.mixture import mixture_choice
 from mlmdp_marl.agents.tables import basis_rows, state_table
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.forager_kernels import (
@@ -312,8 +313,6 @@ class HierarchicalForager:
         elif self._shared and self._weights.size:
             self._follow_shared_counts(view)
         if self._mixture:
-            from mlmdp_marl.agents.mixture import mixture_choice
-
             return table.actions[mixture_choice(self, view, table, self._targets_z(view, table))]
         index = next_state_index(
             table.probs, self._alpha, self.rng.random(), *self._at_targets(view, table)
