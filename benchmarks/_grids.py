@@ -3,7 +3,7 @@
 Every builder returns an :class:`~mlmdp_marl.LMDP` whose interior states are the cells (in row-major
 order) and whose last state is one goal exit (boundary, reward 0). Passive dynamics are uniform over
 the allowed moves; a goal cell counts the exit as one more move and its row is renormalised.
-Interior rewards are ``reward`` (default -0.1), temperature 1 (ALGORITHM.md A.2 defaults).
+Interior rewards are ``reward`` (default -0.1), temperature 1 (the defaults).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def corridor(n_cells: int = 200, *, reward: float = INTERIOR_REWARD) -> LMDP:
 
 
 def rooms_mask(n_rooms: int = 20, room_size: int = 5) -> np.ndarray:
-    """Free cells of the corridor of rooms (ALGORITHM.md G.2): 5 x 119 for 20 rooms of 5 x 5.
+    """Free cells of the corridor of rooms (Fig. 4 of the paper): 5 x 119 for 20 rooms of 5 x 5.
 
     Room r occupies columns ``6r .. 6r+4``; the wall column ``6r+5`` is solid except a door in the
     middle row. 20 rooms give 500 room cells + 19 doors = 519 cells.

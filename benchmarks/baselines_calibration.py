@@ -1,4 +1,4 @@
-"""Calibrate the baseline foragers on the rooms foraging task (spec G.2, I.2, I.3).
+"""Calibrate the baseline foragers on the rooms foraging task (the paper's Fig. 4).
 
 Measures, for 50,000 steps of one forager:
 
@@ -7,7 +7,7 @@ Measures, for 50,000 steps of one forager:
   tau in {0.05, 0.1} x beta in {0.05, 0.1, 0.5, 1}: tuned on seeds 100-102, the best setting
   of each reported on seeds 0-9;
 * the sweeper (``SweeperForager``) on 20, 50 and 100 rooms and on a 2D grid of 4 x 5 rooms,
-  seeds 0-9, and, as a check of the environment against spec I.3, a literal re-implementation
+  seeds 0-9, and, as a check of the environment, a literal re-implementation
   of I.3's corridor sweeper (shuttle along the door row; after a whole round trip without a
   goal, walk to the nearest cell not checked since the last goal).
 

@@ -1,4 +1,4 @@
-"""Hierarchical execution of an offline hierarchy (Saxe et al. 2017; spec D.4-D.5).
+"""Hierarchical execution of an offline hierarchy (Saxe et al. 2017; E17).
 
     (E17)  r_t^l = beta_r ( a^{l+1}_I(.|s^{l+1}) - P^{l+1}_I(.|s^{l+1}) )
 
@@ -34,7 +34,7 @@ __all__ = [
     "instruction",
 ]
 
-DEFAULT_INSTRUCTION_SCALE = 30.0  # spec D.4 proposes 10; 30 measured better (benchmarks/RESULTS.md)
+DEFAULT_INSTRUCTION_SCALE = 30.0  # 30 measured better than 10 (benchmarks/RESULTS.md)
 
 
 def instruction(
@@ -56,7 +56,7 @@ def instruction(
 
     Returns:
         r_t of shape (layer.lmdp.n_interior,), the new subtask rewards of the layer below.
-        ``sum(r_t) = beta_r * (non-interior mass of P minus that of a)`` (spec H.14).
+        ``sum(r_t) = beta_r * (non-interior mass of P minus that of a)`` (tested).
     """
     if not (np.isfinite(instruction_scale) and instruction_scale > 0):
         raise ValueError(f"instruction_scale must be finite and > 0; got {instruction_scale}")

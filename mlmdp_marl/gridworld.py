@@ -31,7 +31,7 @@ __all__ = [
 WALL_CHARACTERS = frozenset("#w")
 MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))  # up, down, left, right
 
-#: Sutton's 13x13 four-rooms (ALGORITHM.md H.10): 104 floor cells, doors at (3,6), (6,2), (7,9),
+#: Sutton's 13x13 four-rooms (Sutton et al. 1999): 104 floor cells, doors at (3,6), (6,2), (7,9),
 #: (10,6).
 FOUR_ROOMS_MAP = (
     "#############",

@@ -1,6 +1,6 @@
-"""The offline hierarchy of multitask LMDPs (Saxe et al. 2017; spec D.1-D.3, E.4).
+"""The offline hierarchy of multitask LMDPs (Saxe et al. 2017; E12-E16).
 
-Row form (ALGORITHM.md, "How to read the equations in code"):
+Row form (``P[s, s_next]``, rows sum to one; the column forms of Saxe et al. transposed):
 
     (E12)  Rtil = row_normalise([R_II, R_IB, R_IT])       R_IT = access matrix (row s: mass into t)
     (E8)   Z = solve(I - M_I Rtil_II, M_I [Rtil_IB, Rtil_IT])   Q_aug = I: one task per exit
@@ -295,7 +295,7 @@ class FirstExitFlows:
         subtask_to_subtask: (n_subtasks, n_subtasks), R^{l+1}_TT before E15.
         subtask_to_boundary: (n_subtasks, n_boundary), R^{l+1}_TB before E15.
         start_mass: (n_subtasks,), ``Rtil_IT.sum(axis=0)``; equals the row sums of the two blocks
-            (the stack identity, spec H.8).
+            (the stack identity, tested).
         expected_visits: (n_subtasks, n_interior), V = Rtil_IT^T F.
     """
 
@@ -334,7 +334,7 @@ def higher_layer_lmdp(
     higher_layer_reward: str = "expected",
     flows: FirstExitFlows | None = None,
 ) -> LMDP:
-    """The LMDP of layer l+1 from layer l (E13-E16, spec D.2-D.3).
+    """The LMDP of layer l+1 from layer l (E13-E16).
 
     Args:
         layer: a layer with subtasks.
@@ -407,7 +407,7 @@ def build_hierarchy(
     higher_layer_reward: str = "expected",
     nmf_options: NMFOptions | None = None,
 ) -> Hierarchy:
-    """An offline hierarchy (spec E.4): one layer per entry of ``subtasks``, plus the top.
+    """An offline hierarchy: one layer per entry of ``subtasks``, plus the top.
 
     For each layer l, ``subtasks[l]`` is either an integer k (NMF: factor the layer's full basis
     (E11, copies with ``boundary_mass``, virtual) into k subtasks (E18-E21) and give them access

@@ -1,6 +1,6 @@
 """The first-exit linearly-solvable MDP as a frozen record.
 
-Row convention (ALGORITHM.md, "How to read the equations in code"): ``passive_dynamics[s, s_next]``
+Row convention (the column forms of Saxe et al. transposed): ``passive_dynamics[s, s_next]``
 is p(s_next | s); rows of interior states sum to one. Boundary states are absorbing: their rows are
 ignored by every solve and may be empty or any distribution.
 """
@@ -33,7 +33,7 @@ def row_normalise(matrix: sp.csr_array) -> sp.csr_array:
         matrix: sparse array of shape (n_rows, n_cols), non-negative.
 
     Returns:
-        CSR array of the same shape whose non-zero rows sum to one (spec E12/E15, row form).
+        CSR array of the same shape whose non-zero rows sum to one (E12/E15, row form).
     """
     matrix = sp.csr_array(matrix, dtype=np.float64)
     sums = np.asarray(matrix.sum(axis=1)).ravel()
@@ -51,7 +51,7 @@ class LMDP:
         state_reward: array of shape (n_states,). At an interior state the per-step reward r_i(s);
             at a boundary state the exit reward r_b(b), which may be ``-inf`` (desirability 0).
         boundary_states: sorted int64 array of absorbing states (non-empty).
-        temperature: lambda > 0; only ``state_reward / temperature`` matters (spec A.1).
+        temperature: lambda > 0; only ``state_reward / temperature`` matters (Todorov).
 
     Raises:
         TypeError, ValueError: on a non-square or non-numeric matrix, rows that do not sum to one,
@@ -143,7 +143,7 @@ class LMDP:
 
     @cached_property
     def exponentiated_interior_reward(self) -> np.ndarray:
-        """m_i = exp(r_i / lambda) at interior states, shape (n_interior,) (spec M_i)."""
+        """m_i = exp(r_i / lambda) at interior states, shape (n_interior,) (M_i of Saxe et al.)."""
         scaled = np.clip(self.state_reward[self.interior_states] / self.temperature, -700, 700)
         return read_only(np.exp(scaled))
 

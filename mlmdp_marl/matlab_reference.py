@@ -1,7 +1,7 @@
-"""The construction of the public MATLAB HMLMDP code (tomov/RL), as an option (spec D.6).
+"""The construction of the public MATLAB HMLMDP code (tomov/RL), as an option.
 
 Not the project's default (that is :func:`mlmdp_marl.hierarchy.build_hierarchy`); this module exists
-to test our numerics against the reference numbers in ``shared/reference/matlab-hmlmdp`` and to
+to test our numerics against the reference numbers in ``tests/data/matlab-hmlmdp`` and to
 measure how the two constructions differ (``docs/matlab_comparison.md``). Its conventions:
 
 - Squares are numbered column-major (MATLAB); every free square is an interior state with reward

@@ -1,4 +1,4 @@
-"""Multitask LMDPs: task bases, composition and task weights (Saxe et al. 2017; spec C).
+"""Multitask LMDPs: task bases, composition and task weights (Saxe et al. 2017).
 
     (E8)   Z_I = solve(I - M_I R_II, M_I R_IB Q_b)              one solve, n_tasks right-hand sides
     (E9)   z = Z w,   z_B = Q_b w                                composition (exponentiated space)

@@ -1,4 +1,4 @@
-"""Subtask discovery by non-negative matrix factorisation (Earle et al. 2018; spec E.1-E.2).
+"""Subtask discovery by non-negative matrix factorisation (Earle et al. 2018).
 
     (E18)  Z ~ D W,        D >= 0 (n_states, k),   W >= 0 (k, n_tasks)
     (E19)  access = alpha * D / max(D)              (row form of P_t = alpha Dbar^T, E.2)

@@ -1,4 +1,4 @@
-"""The paper's incremental hierarchy (SEED section 3; spec F.1-F.5), as pure functions on records.
+"""The paper's incremental hierarchy (the paper's section 3), as pure functions on records.
 
 A layer model holds the interior states of one layer, their (estimated) passive dynamics, the
 mass that leaves into the *frontier* (states not yet seen, treated as optimistic exits), the
@@ -96,7 +96,7 @@ class OnlineConfig:
             fraction (at least one state); seen states not yet modelled count as frontier,
             discounted by the forager's own visits.
         nmf_interval: steps between factor refinements (T_nmf) after a subtask is born; the
-            interval doubles after every refinement up to ``nmf_interval_max`` (spec I.2.6).
+            interval doubles after every refinement up to ``nmf_interval_max``.
         nmf_interval_max: the longest interval between refinements.
         nmf_iterations: KL multiplicative updates per refinement (n_mu).
         nmf_threshold: the NMF target is Z_copies with every entry below this fraction of its
@@ -238,7 +238,7 @@ SPEC_DEFAULTS = {
     "instruction_sharpness": 10.0,
     "higher_novelty_sharpness": 10.0,
 }
-"""The spec's F.8 / I.4 proposals where the tuned defaults differ from them."""
+"""Our first design's F.8 / I.4 proposals where the tuned defaults differ from them."""
 
 
 @dataclass(frozen=True)

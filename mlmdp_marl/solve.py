@@ -1,6 +1,6 @@
 """First-exit desirability solves, the optimal controlled dynamics, and power iteration.
 
-Equations (row form, ALGORITHM.md A.2-A.5):
+Equations (row form; Todorov 2006, Saxe et al. 2017):
 
     (E2)  z_I = solve(I - M_I R_II, M_I R_IB z_B)          M_I = diag(exp(r_I / lambda))
     (E3)  a*(s'|s) = p(s'|s) z(s') / G[z](s),   G[z](s) = sum_s'' p(s''|s) z(s'')

@@ -1,4 +1,4 @@
-"""Z-learning: sample-based desirability estimates (Todorov 2006/2009; spec B).
+"""Z-learning: sample-based desirability estimates (Todorov 2006/2009).
 
     (E5)  z(s) <- (1 - eta) z(s) + eta exp(r(s)/lambda) z(s')                     s' ~ p(.|s)
     (E6)  z(s) <- (1 - eta) z(s) + eta exp(r(s)/lambda) [p(s'|s)/u(s'|s)] z(s')    s' ~ u(.|s)
@@ -31,7 +31,7 @@ __all__ = [
 
 
 def learning_rate(n_updates: int | np.ndarray, constant: float = 50.0) -> float | np.ndarray:
-    """eta = c / (c + n), the per-state schedule of spec B.3."""
+    """eta = c / (c + n), a per-state schedule (Todorov's c / (c + t))."""
     if constant <= 0:
         raise ValueError(f"constant must be > 0; got {constant}")
     return constant / (constant + np.asarray(n_updates, dtype=np.float64))
@@ -174,7 +174,7 @@ def z_learning(
         boundary_desirability: q_b of shape (n_boundary,) or Q_b of shape (n_boundary, n_tasks);
             default exp(r_b / lambda).
         constant: c of the learning-rate schedule.
-        initial: starting interior desirability (1 is optimistic, spec B.4).
+        initial: starting interior desirability (1 is optimistic when rewards are <= 0).
     """
     q = lmdp.boundary_desirability if boundary_desirability is None else boundary_desirability
     q = np.asarray(q, dtype=np.float64)

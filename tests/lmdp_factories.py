@@ -1,6 +1,6 @@
 """Small LMDP builders and independent dense references for the core tests.
 
-Everything here is written from the equations of ALGORITHM.md (row convention: ``P[s, s_next]``,
+Everything here is written from the equations of Todorov and Saxe et al. (``P[s, s_next]``,
 rows sum to one), with dense numpy, and never calls the solver under test.
 """
 

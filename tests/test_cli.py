@@ -28,7 +28,7 @@ def test_toy_writes_results_manifest_and_figures(tmp_path, capsys, backend):
     out = tmp_path / backend
     rows = run_toy(out, "--backend", backend, "--runs", "3", "--seed", "5")
 
-    # 3 runs x 2 conditions x 2 agents x 5 checkpoints, led by the spec's labels
+    # 3 runs x 2 conditions x 2 agents x 5 checkpoints, led by our first design's labels
     assert len(rows) == 3 * 2 * 2 * 5
     assert list(rows[0])[:5] == ["experiment", "condition", "seed", "agent", "checkpoint"]
     assert {row["condition"] for row in rows} == {"baseline", "boosted"}

@@ -1,4 +1,4 @@
-"""Hierarchical execution (spec D.4-D.5; checks H.14, H.15)."""
+"""Hierarchical execution (instructions E17, recursive activation)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The offline hierarchy (spec D.1-D.3, E.4; checks H.7, H.8 and the three-layer stack)."""
+"""The offline hierarchy (E12-E16 against Monte Carlo; stack identity; three layers)."""
 
 from __future__ import annotations
 

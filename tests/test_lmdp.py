@@ -1,4 +1,4 @@
-"""The LMDP record: validation, derived blocks, immutability (ALGORITHM.md A.1, row convention)."""
+"""The LMDP record: validation, derived blocks, immutability (row convention)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Reproduce the public MATLAB HMLMDP reference numbers (spec D.6) to 1e-10 relative.
+"""Reproduce the public MATLAB HMLMDP reference numbers to 1e-10 relative.
 
 Cases A (small map, map subtasks), C (four-rooms, one S per room) and E (four-rooms, NMF k = 4,
 R_I = -0.1, factors D read from NMF_D.csv). Our side builds the map with the MATLAB conventions
@@ -227,7 +227,7 @@ def test_instruction_for_every_higher_state(case: Case) -> None:
     scale = np.abs(ref).max()
     assert np.max(np.abs(ours - ref)) / scale < RTOL
     assert relative_error(ours, ref) < 1e-9  # entrywise, including the smallest entries
-    # E17 identity (spec H.14): sum_t r_t = beta_r (exit mass of P - exit mass of a)
+    # E17 identity: sum_t r_t = beta_r (exit mass of P - exit mass of a)
     higher = case.model.higher.lmdp
     P = higher.passive_dynamics.toarray()
     a = case.higher_policy()

@@ -1,4 +1,4 @@
-"""Task bases, composition, task weights and the full basis (ALGORITHM.md C.1-C.4, H.4).
+"""Task bases, composition, task weights and the full basis (E8-E11).
 
 References: dense numpy solves of Todorov's form (E2'), single-task solves of hand-built LMDPs,
 hand-computed non-negative least squares, and the linearity/Jensen facts of section C.2.

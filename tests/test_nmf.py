@@ -1,4 +1,4 @@
-"""Subtask discovery by NMF (spec E.1-E.3, H.10)."""
+"""Subtask discovery by NMF (Earle et al. 2018; the four-rooms check of room purity)."""
 
 from __future__ import annotations
 

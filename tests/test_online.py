@@ -1,4 +1,4 @@
-"""The online hierarchy as pure functions (spec F.1-F.5, H.11-H.13), against dense references."""
+"""The online hierarchy as pure functions (the paper's section 3), against dense references."""
 
 from __future__ import annotations
 

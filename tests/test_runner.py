@@ -94,7 +94,7 @@ def test_run_spec_is_frozen_hashable_and_picklable():
     with pytest.raises(AttributeError):
         spec.seed = 6
     rooms = spec.params["rooms"]
-    rooms.append(3)  # a copy: the spec is unchanged
+    rooms.append(3)  # a copy: our first design is unchanged
     assert spec.params["rooms"] == [1, 2]
 
 

@@ -1,4 +1,4 @@
-"""First-exit solves, optimal control and sampling (ALGORITHM.md A.2-A.5, H.1-H.3, H.9).
+"""First-exit solves, optimal control and sampling (E1-E4, log space).
 
 Every check compares against an independent reference: a hand computation, Todorov's form (E2')
 solved densely with numpy, the power iteration (E4), a log-space Thomas sweep of the corridor
@@ -43,7 +43,7 @@ PROPERTY = settings(max_examples=40, deadline=None, suppress_health_check=[Healt
 
 
 def _corridor_rate(reward: float = -0.1) -> float:
-    """rho < 1 with rho + 1/rho = 3/q - 1, q = exp(r) (spec A.5)."""
+    """rho < 1 with rho + 1/rho = 3/q - 1, q = exp(r) (the lazy chain's decay rate)."""
     b = 3.0 / math.exp(reward) - 1.0
     return (b - math.sqrt(b * b - 4.0)) / 2.0
 

@@ -1,4 +1,4 @@
-"""Z-learning (ALGORITHM.md B.1-B.6, H.5-H.6).
+"""Z-learning (E5-E7).
 
 References: hand computations of single updates, the exact first-exit solve (E2) as the fixed
 point, the full basis (E11) as the fixed point of the multitask update (E7) in expectation, and

@@ -1,4 +1,4 @@
-"""Tabular Q-learning foragers with Boltzmann selection: spec G.2's two baselines.
+"""Tabular Q-learning foragers with Boltzmann selection: the paper's Fig. 4 baselines.
 
 Update (Watkins), with ``s' = observation_next``:
 
@@ -9,14 +9,14 @@ Selection: ``pi(a | s) = exp(Q(s, a) / temperature) / sum_b exp(Q(s, b) / temper
 computed as ``exp((Q(s, a) - max_b Q(s, b)) / temperature)`` so it never overflows.
 
 ``exploration="count"`` adds an exploration bonus on state counts (MBIE-EB, Strehl & Littman
-2008, J. Comput. Syst. Sci. 74:1309, applied to states as spec G.2 says):
+2008, J. Comput. Syst. Sci. 74:1309, applied to states):
 
     r+ = r + count_bonus / sqrt(n(s'))
 
 where ``n(s')`` counts arrivals in ``s'`` including this one (so the first arrival earns the
 whole ``count_bonus``). The same Boltzmann selection acts on the bonus-trained Q.
 
-Both start optimistic: ``Q_0 = r_max / (1 - discount)`` with ``r_max = 1`` (20 at the spec's
+Both start optimistic: ``Q_0 = r_max / (1 - discount)`` with ``r_max = 1`` (20 at our first design's
 ``discount = 0.95``), unless ``initial_value`` is given.
 
 Hot path: Q lives in a list of lists of floats and uniforms are drawn from the generator in

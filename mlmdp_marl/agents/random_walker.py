@@ -1,4 +1,4 @@
-"""The passive forager: uniform over the five actions (spec G.2's "random walk" baseline).
+"""The passive forager: uniform over the five actions (Fig. 4's random walk).
 
 With moves into walls counted as "stay", uniform actions are the passive dynamics of the
 grid environments up to the extra weight on "stay" next to walls (a cell with ``d`` valid

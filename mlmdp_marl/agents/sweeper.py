@@ -1,4 +1,4 @@
-"""A forager that knows the map and searches it systematically: the upper anchor of spec I.3.
+"""A forager that knows the map and searches it systematically: every result's upper anchor.
 
 The task it is built for (``envs`` foraging): a hidden goal room, ``k = floor(f * n)`` of its
 ``n`` cells rewarded (``f = reward_fraction``, 1/2 by default); the first rewarded cell entered
@@ -33,13 +33,13 @@ after ``m`` gains ``prior_r * (miss_r(m) - miss_r(m + 1))`` (detection mass); do
    shared goal: with ``goal_mode="shared"`` the sweeper sees only its own rewards), the
    checked set is cleared and the priors return to their initial values: a new round.
 
-On the corridor of rooms this is spec I.3's sweeper, made adaptive: crossing a room on the
+On the corridor of rooms this is a door-row sweeper, made adaptive: crossing a room on the
 door row checks its 5 middle cells (a goal room is then missed with probability
 C(13, 5) / C(25, 5) = 2.4%), so the rate rule walks the door row towards one end and back,
 leaves each room as soon as the rest of the map offers more detection per step, and returns
 to a room it crossed without finding the goal only when the other rooms are spent. On any
 layout with rooms (2D grids of rooms, text maps) the same rule is a greedy detection-rate
-search (Blackwell's ratio rule with travel costs). It measured 9% above spec I.3's literal
+search (Blackwell's ratio rule with travel costs). It measured 9% above the literal
 sweeper on 20 rooms, 605 against 557 goals in 50,000 steps (docs/RESULTS_baselines.md).
 """
 

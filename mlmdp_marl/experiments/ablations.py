@@ -68,7 +68,7 @@ def reveal_map(library: Any, layout: Any) -> int:
 def room_labels(layout: Any) -> np.ndarray:
     """Room label per state for ``subtask_rooms``, shape (n_states,): doors join a neighbour room.
 
-    Each door takes the room of its left neighbour if that is a room (spec I.4: "each door
+    Each door takes the room of its left neighbour if that is a room ("each door
     counted in the room on its left"), else of its first neighbour in a room (breadth-first
     for doors next to doors).
     """

@@ -44,7 +44,7 @@ AGENT_KINDS = (
     "sweeper",
 )
 
-# Baseline settings tuned on seeds 100-102 (spec G.2 grids; docs/RESULTS.md).
+# Baseline settings tuned on seeds 100-102 (docs/RESULTS_baselines.md).
 Q_SETTINGS = {
     "q_boltzmann": {"exploration": "boltzmann", "temperature": 0.1},
     "q_count": {"exploration": "count", "temperature": 0.05, "count_bonus": 0.1},

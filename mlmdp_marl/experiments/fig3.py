@@ -1,7 +1,7 @@
-"""``mlmdp-marl reproduce fig3``: exploring the 200-state corridor (SEED Fig. 3; spec G.1).
+"""``mlmdp-marl reproduce fig3``: exploring the 200-state corridor (the paper's Fig. 3).
 
 One forager starts at the left end and explores for 1,000 steps (no reward). Conditions per
-form of the hierarchy (``mixture``: the paper's Eq. 2; ``weights``: spec I.4): passive (1,0,0),
+form of the hierarchy (``mixture``: the paper's Eq. 2; ``weights``: DECISIONS.md): passive (1,0,0),
 explore (1/2,1/2,0), hier (1/2,0,1/2), online (1/3,1/3,1/3). Metrics: (a) the furthest state
 reached over time, (b) distinct states seen, (c) subtasks per layer over time, (d) the created
 subtasks' factor heatmaps over the corridor.
@@ -54,7 +54,7 @@ def corridor_run(
         refresh_interval=1,
         nmf_interval=10,
         nmf_interval_max=10,
-        state_reward=-0.1,  # the spec's corridor settings (F.8), not the rooms-tuned defaults
+        state_reward=-0.1,  # our first corridor settings, not the rooms-tuned defaults
     )
     behaviour = ForagerConfig(
         hierarchy=form,

@@ -1,10 +1,10 @@
-"""``mlmdp-marl reproduce fig4``: foraging in the corridor of rooms (SEED Fig. 4; spec G.2).
+"""``mlmdp-marl reproduce fig4``: foraging in the corridor of rooms (the paper's Fig. 4).
 
 One forager, 50,000 steps, goals counted. Conditions (settings tuned on env seeds 100-102; the
 reported seeds come from ``SeedSequence(--seed)`` and never include them):
 
 ================  ==========================================================================
-hier-weights      the online hierarchy composing the lower task's weights (spec I.4), tuned
+hier-weights      the online hierarchy composing the lower task's weights (docs/DECISIONS.md), tuned
                   (OnlineConfig's defaults)
 hier-weights-first  the same with the first tuning round's weaker room layer (c_h 0.5, beta_h 30)
 hier-mixture      the paper's Eq. 2 mixture with activation and instruction (E17, E23)
@@ -13,7 +13,7 @@ explore-tuned     exploration only, tuned on its own
 q_boltzmann       optimistic Q-learning, Boltzmann (tau 0.1)
 q_count           optimistic Q-learning with a count bonus (tau 0.05, beta 0.1)
 random            the passive random walk
-sweeper           the map-knowing upper reference (spec I.3)
+sweeper           the map-knowing upper reference (docs/RESULTS.md)
 ================  ==========================================================================
 """
 
@@ -47,7 +47,7 @@ TUNED_HIERARCHY = {
 # second round (same seeds) chose c_h 3, beta_h 300, now also OnlineConfig's defaults.
 TUNED_HIERARCHY_FIRST = {**TUNED_HIERARCHY, "higher_cost": 0.5, "higher_novelty_sharpness": 30.0}
 TUNED_EXPLORE = {"state_reward": -0.3, "passive_weight": 0.0, "novelty_sharpness": 100.0}
-# The paper's Eq. 2 at the spec's F.8 defaults (alpha = 1/3 each, beta_f = 1, r_i = -0.1, E16).
+# The paper's Eq. 2 at our first design's defaults (alpha 1/3 each, beta_f 1, r_i -0.1, E16).
 MIXTURE = {
     "hierarchy": "mixture",
     "higher_reward": "accumulated",

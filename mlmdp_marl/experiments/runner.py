@@ -97,7 +97,7 @@ class FrozenParams(Mapping):
 
     Stored as canonical JSON (sorted keys), so two specs with equal parameters are equal and hash
     alike, and the parameters can go into a manifest unchanged. Reading a list or dict value
-    returns a copy, so a job cannot change the spec it was given.
+    returns a copy, so a job cannot change our first design it was given.
     """
 
     __slots__ = ("_json", "_values")
@@ -276,13 +276,13 @@ def make_specs(
 
 
 def collect_rows(specs: Sequence[RunSpec], results: Sequence[Iterable[Mapping]]) -> list[dict]:
-    """Flatten the results of a sweep into tidy rows, each starting with its spec's labels.
+    """Flatten the results of a sweep into tidy rows, each starting with its first design's labels.
 
     Every row gets ``experiment``, ``condition`` and ``seed`` from its spec (first, so they lead
-    the CSV columns). A job may include them itself, but only with the spec's values.
+    the CSV columns). A job may include them itself, but only with our first design's values.
 
     Raises:
-        ValueError: if the lengths differ or a row contradicts its spec's labels.
+        ValueError: if the lengths differ or a row contradicts its first design's labels.
         TypeError: if a result is not an iterable of mappings.
     """
     if len(specs) != len(results):
@@ -302,7 +302,7 @@ def collect_rows(specs: Sequence[RunSpec], results: Sequence[Iterable[Mapping]])
             for key, value in labels.items():
                 if key in row and row[key] != value:
                     raise ValueError(
-                        f"row {key}={row[key]!r} contradicts its spec's {key}={value!r}"
+                        f"row {key}={row[key]!r} contradicts its first design's {key}={value!r}"
                     )
             rows.append({**labels, **row})
     return rows
