@@ -164,14 +164,13 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
     for forager in foragers[1:]:
         if forager.condition != first.condition or forager.config != first.config:
             raise ValueError("recompose batches foragers of one condition and one config")
-    for forager, state in zip(foragers, states, strict=True):
-        forager._version = view.version
-        forager._since_refresh = 0
-        forager._here = int(state)
-        forager._instruction = None
-        forager._hl_desirability = None
+    if len(states) != len(foragers):
+        raise ValueError(
+            f"recompose needs one state per forager; got {len(states)} for {len(foragers)}"
+        )
     if not view.layers:
-        for forager in foragers:
+        for forager, state in zip(foragers, states, strict=True):
+            _composed(forager, view, state)
             forager._offsets = forager._weights = _EMPTY
             forager._moves_weights = forager._far = False
             forager._full_z = None
@@ -205,7 +204,8 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
             )
     offsets = log_w + beta * counts
     weights = copy_weights(offsets, counts, beta)
-    for k, forager in enumerate(foragers):
+    for k, forager in enumerate(foragers):  # nothing is changed before this line
+        _composed(forager, view, states[k])
         forager._offsets = offsets[k]
         forager._weights = weights[k]
         # a visit moves a weight between recompositions (own counts, base novelty)
@@ -213,6 +213,15 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
         forager._scale = float(scales[k])
         forager._far = bool(far[k])  # z solved whole (when next read), not from rows
         forager._full_z = None
+
+
+def _composed(forager: HierarchicalForager, view: object, state: int) -> None:
+    """A forager's bookkeeping of a fresh composition at ``view`` from ``state``."""
+    forager._version = view.version
+    forager._since_refresh = 0
+    forager._here = int(state)
+    forager._instruction = None
+    forager._hl_desirability = None
 
 
 def solved_desirability(base: object, weights: np.ndarray, scale: float) -> np.ndarray:
