@@ -45,7 +45,8 @@ __all__ = [
     "layer_desirabilities",
     "higher_layers",
     "near_max",
-    "base_range_scaled",
+    "base_tasks",
+    "task_weights",
     "novelty_row",
     "composed_row",
     "controlled_row",
@@ -347,38 +348,61 @@ def higher_layers(
 
 
 @njit(cache=True)
-def base_range_scaled(
-    log_weights: np.ndarray,
-    rows: np.ndarray,
+def task_weights(log_weights: np.ndarray, counts: np.ndarray, sharpness: float):
+    """A composed task's offsets and copy weights from its log weights, (K, n) -> ((K, n),
+    (K, n)): offset = log w + beta f, and w = :func:`copy_weight` of (offset, f)."""
+    offsets = log_weights + sharpness * counts
+    return offsets, copy_weights(offsets, counts, sharpness)
+
+
+@njit(cache=True)
+def base_tasks(
+    counts: np.ndarray,
+    factor: np.ndarray,
     here: np.ndarray,
+    store: np.ndarray,
+    slots: np.ndarray,
     frontier: np.ndarray,
     membership: np.ndarray,
+    sharpness: float,
 ):
-    """Range scaling at the base layer for K foragers from their copy-basis rows.
+    """The base layer's composed tasks for K foragers: novelty (E22), the higher layers'
+    factor, range scaling at each forager's state from its copy-basis row, then
+    :func:`task_weights`.
 
     Args:
-        log_weights: (K, n) log copy weights; rows: (K, n) the copy basis' row at each
-            forager's state; here: (K,) those states (local); frontier: (n,) z_frontier;
-            membership: (n, m) the base layer's subtask membership (m may be 0).
+        counts: (K, n) visit counts of the base states; factor: (K, n) the higher layers' log
+            factor (:func:`higher_layers`), or shape (0, 0) for none; here: (K,) the
+            foragers' local states (-1: not modelled, left unscaled); store, slots: the copy
+            basis' rows (:mod:`mlmdp_marl.agents.tables`) and each forager's row there;
+            frontier: (n,) z_frontier; membership: (n, m) the base layer's subtask
+            membership (m may be 0); sharpness: beta.
 
     Returns:
-        (log weights (K, n), scales (K,), far (K,) bool): a far row's z at the forager from its
-        row is below ``LOW_DESIRABILITY`` at shift 0, so its desirable copies may be beyond the
-        row's range; it is returned unscaled for the caller to scale with a whole solve
-        (:func:`range_scaled`); ``near_max`` of each row is :func:`near_max`.
+        (log weights (K, n), offsets (K, n), weights (K, n), scales (K,), far (K,) bool): a
+        far row's z at the forager from its row is below ``LOW_DESIRABILITY`` at shift 0, so
+        its desirable copies may be beyond the row's range; it is returned unscaled for the
+        caller to scale with a whole solve (:func:`range_scaled`, then :func:`task_weights`);
+        ``near_max`` of each row is :func:`near_max`.
     """
-    k_rows = log_weights.shape[0]
-    out = log_weights.copy()
+    k_rows = counts.shape[0]
+    log_weights = novelty_log_weights(counts, sharpness)
+    if factor.shape[0]:
+        log_weights += factor
     scales = np.ones(k_rows)
     far = np.zeros(k_rows, dtype=np.bool_)
     for k in range(k_rows):
         spot = here[k]
-        if row_z(rows[k], log_weights[k], 0.0, frontier[spot]) < LOW_DESIRABILITY:
+        if spot < 0:
+            continue
+        row = store[slots[k]]
+        if row_z(row, log_weights[k], 0.0, frontier[spot]) < LOW_DESIRABILITY:
             far[k] = True
             continue
         best = near_max(membership, log_weights[k], spot)
-        out[k], scales[k] = range_scaled_row(log_weights[k], rows[k], frontier[spot], best)
-    return out, scales, far
+        log_weights[k], scales[k] = range_scaled_row(log_weights[k], row, frontier[spot], best)
+    offsets, weights = task_weights(log_weights, counts, sharpness)
+    return log_weights, offsets, weights, scales, far
 
 
 @njit(cache=True)

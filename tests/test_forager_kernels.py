@@ -16,6 +16,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from mlmdp_marl.forager_kernels import (
+    LOW_DESIRABILITY,
+    base_tasks,
     behaviour_index,
     composed_log_factor,
     controlled_row,
@@ -23,9 +25,12 @@ from mlmdp_marl.forager_kernels import (
     copy_weights,
     draw_index,
     layer_desirabilities,
+    near_max,
     next_state_index,
     novelty_log_weights,
+    range_scaled,
     target_desirability,
+    task_weights,
 )
 
 counts_strategy = arrays(
@@ -121,6 +126,71 @@ def test_a_batch_is_its_rows_alone_bit_for_bit(seed) -> None:
         ]
         for together, single in zip(batch, alone, strict=True):
             np.testing.assert_array_equal(together[row], single[0])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_base_tasks_compose_novelty_factor_range_scaling_and_weights(seed) -> None:
+    """base_tasks against the rules applied one by one in numpy: novelty + factor, range
+    scaling from z at the forager (the whole-solve form of range_scaled), offsets and weights;
+    a row outside the model is left unscaled, a far row is flagged and returned unscaled; and a
+    batch gives each row what it gives alone, bit for bit."""
+    rng = np.random.default_rng(seed)
+    k, n, m = 4, 9, 3
+    counts = rng.integers(0, 30, size=(k, n)).astype(float)
+    factor = -rng.random((k, n)) * 50.0
+    store = rng.random((6, n)) * (rng.random((6, n)) < 0.7)
+    store[5] = 1e-120  # a row whose z underflows: far
+    slots = np.array([0, 3, 5, 2])
+    here = np.array([2, -1, 4, 7])
+    frontier = rng.random(n) * 0.1
+    frontier[4] = 0.0
+    membership = _membership(rng, n, m)
+    beta = 2.5
+    log_w, offsets, weights, scales, far = base_tasks(
+        counts, factor, here, store, slots, frontier, membership, beta
+    )
+    for row in range(k):
+        want = -beta * (counts[row] - counts[row].min()) + factor[row]
+        scale = 1.0
+        row_far = False
+        if here[row] >= 0:
+            basis_row = store[slots[row]]
+            spot = here[row]
+            if basis_row @ np.exp(want) + frontier[spot] < LOW_DESIRABILITY:
+                row_far = True
+            else:
+
+                def z_here(shift, basis_row=basis_row, spot=spot, want=want):
+                    return (
+                        basis_row @ np.exp(want + shift)
+                        + math.exp(min(shift, 709.0)) * frontier[spot]
+                    )
+
+                want, scale = range_scaled(want, z_here, near_max(membership, want, spot))
+        assert far[row] == row_far
+        np.testing.assert_allclose(log_w[row], want, rtol=1e-12, atol=1e-9)
+        assert scales[row] == pytest.approx(scale, rel=1e-12)
+        want_offsets, want_weights = task_weights(log_w[row : row + 1], counts[row : row + 1], beta)
+        np.testing.assert_array_equal(offsets[row], want_offsets[0])
+        np.testing.assert_array_equal(weights[row], want_weights[0])
+        np.testing.assert_allclose(weights[row], np.exp(log_w[row]), rtol=1e-12)
+        alone = base_tasks(
+            counts[row : row + 1],
+            factor[row : row + 1],
+            here[row : row + 1],
+            store,
+            slots[row : row + 1],
+            frontier,
+            membership,
+            beta,
+        )
+        for together, single in zip((log_w, offsets, weights, scales, far), alone, strict=True):
+            np.testing.assert_array_equal(together[row], single[0])
+    assert far.tolist() == [False, False, True, False]
+    assert scales[1] == 1.0
+    np.testing.assert_array_equal(log_w[1], -beta * (counts[1] - counts[1].min()) + factor[1])
+    no_factor = base_tasks(counts, np.zeros((0, 0)), here, store, slots, frontier, membership, 0.0)
+    np.testing.assert_array_equal(no_factor[0][1], np.zeros(n))
 
 
 def test_controlled_row_by_hand_and_its_passive_fallback() -> None:

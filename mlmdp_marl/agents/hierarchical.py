@@ -44,16 +44,16 @@ from mlmdp_marl.agents.tables import basis_rows, state_table
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.forager_kernels import (
     LOG_TOP,
-    base_range_scaled,
+    base_tasks,
     copy_weight,
     copy_weights,
     draw_index,
     higher_layers,
     near_max,
     next_state_index,
-    novelty_log_weights,
     range_scaled,
     target_desirability,
+    task_weights,
 )
 from mlmdp_marl.online import layer_desirability
 
@@ -63,6 +63,7 @@ CONDITIONS = ("passive", "explore", "hier", "online")
 _INT64 = np.int64
 _EMPTY = np.zeros(0)
 _NO_ROWS = np.zeros((1, 1))
+_NO_FACTOR = np.zeros((0, 0))
 _UNBOUND = None.__class__  # no view seen yet (a sentinel no view can be)
 
 
@@ -132,17 +133,9 @@ def higher_desirabilities(
     )
 
 
-def task_log_weights(
-    view: object, counts: np.ndarray, here: np.ndarray, condition: str, config: ForagerConfig
-) -> np.ndarray:
-    """The base copy weights' logs before range scaling, (K, n_0).
-
-    Novelty (E22) and, in the weights form, kappa log(M_0 u^1 / max) from the higher layers.
-    """
-    log_w = novelty_log_weights(counts, base_sharpness(condition, config))
-    if composes_weights(condition, config) and len(view.layers) >= 2 and view.n_subtasks(0) >= 2:
-        log_w += higher_desirabilities(view, counts, here, config)[0]
-    return log_w
+def _composes(view: object) -> bool:
+    """True if ``view`` has a layer above the base with at least two subtasks to compose."""
+    return len(view.layers) >= 2 and view.n_subtasks(0) >= 2
 
 
 def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Sequence[int]):
@@ -177,33 +170,31 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
             forager._scale = 1.0
         return
     base = view.layers[0]
-    counts = np.stack([f._count_source(view)[base.states] for f in foragers])
-    here = np.asarray(view.local_index[np.asarray(states, dtype=np.int64)], dtype=np.int64)
+    sources = [f._count_source(view) for f in foragers]
+    counts = (np.stack(sources) if len(sources) > 1 else sources[0][None])[:, base.states]
+    here = view.local_index[np.asarray(states, dtype=np.int64)].astype(np.int64, copy=False)
     beta = base_sharpness(first.condition, first.config)
-    log_w = task_log_weights(view, counts, here, first.condition, first.config)
-    scales = np.ones(len(foragers))
-    far = np.zeros(len(foragers), dtype=bool)
-    inside = np.flatnonzero(here >= 0)
-    if inside.size:
-        membership0 = kernel_inputs(view)[4]
-        spots = here[inside]
-        scaled, scales[inside], far[inside] = base_range_scaled(
-            log_w[inside],
-            basis_rows(base).rows(spots),
-            spots,
-            base.frontier_desirability,
-            membership0,
+    factor = _NO_FACTOR
+    if composes_weights(first.condition, first.config) and _composes(view):
+        factor = higher_desirabilities(view, counts, here, first.config)[0]
+    inside = here >= 0
+    basis = basis_rows(base)
+    slots = np.zeros(len(foragers), dtype=np.int64)
+    if inside.any():
+        slots[inside] = basis.slots_of(here[inside])
+    membership0 = kernel_inputs(view)[4]
+    log_w, offsets, weights, scales, far = base_tasks(
+        counts, factor, here, basis.store, slots, base.frontier_desirability, membership0, beta
+    )
+    for k in np.flatnonzero(far):  # the desirable copies may be beyond the rows' range
+        spot = int(here[k])
+        log_w[k], scales[k] = range_scaled(
+            log_w[k],
+            _solved_z_here(base, spot, log_w[k]),
+            near_max(membership0, log_w[k], spot),
         )
-        log_w[inside] = scaled
-        for k in inside[far[inside]]:  # the desirable copies may be beyond the rows' range
-            spot = int(here[k])
-            log_w[k], scales[k] = range_scaled(
-                log_w[k],
-                _solved_z_here(base, spot, log_w[k]),
-                near_max(membership0, log_w[k], spot),
-            )
-    offsets = log_w + beta * counts
-    weights = copy_weights(offsets, counts, beta)
+        row_offsets, row_weights = task_weights(log_w[k : k + 1], counts[k : k + 1], beta)
+        offsets[k], weights[k] = row_offsets[0], row_weights[0]
     for k, forager in enumerate(foragers):  # nothing is changed before this line
         _composed(forager, view, states[k])
         forager._offsets = offsets[k]
