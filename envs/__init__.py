@@ -11,10 +11,18 @@ so ``import envs; pettingzoo.make("parallel", "mlmdp/rooms_foraging-v0", n_agent
 
 from __future__ import annotations
 
+from importlib.metadata import PackageNotFoundError as _NoDistribution
+from importlib.metadata import version as _distribution_version
+
 import pettingzoo
 
 from envs import corridor_v0, grid_foraging_v0, rooms_foraging_v0
 from envs.layout import GridLayout
+
+try:  # one source: the installed distribution's metadata (pyproject.toml)
+    __version__ = _distribution_version("mlmdp-marl")
+except _NoDistribution:  # a source tree that is not installed
+    __version__ = "0+unknown"
 
 __all__ = ["GridLayout", "corridor_v0", "grid_foraging_v0", "rooms_foraging_v0"]
 

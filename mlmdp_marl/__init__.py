@@ -1,5 +1,8 @@
 """mlmdp-marl: hierarchical RL with multitask linearly-solvable MDPs."""
 
+from importlib.metadata import PackageNotFoundError as _NoDistribution
+from importlib.metadata import version as _distribution_version
+
 from mlmdp_marl.lmdp import LMDP, row_normalise
 from mlmdp_marl.solve import (
     ConvergenceWarning,
@@ -13,7 +16,10 @@ from mlmdp_marl.solve import (
     solve_desirability,
 )
 
-__version__ = "0.1.0"
+try:  # one source: the installed distribution's metadata (pyproject.toml)
+    __version__ = _distribution_version("mlmdp-marl")
+except _NoDistribution:  # a source tree that is not installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "LMDP",
