@@ -6,7 +6,7 @@ agents: per-agent dicts in and out, the positions as index observations, 0.0 rew
 False flags, empty infos, no checks, no goals, no truncation. ``rooms_foraging_v0``
 (``goal_mode="independent"``, ``observation="index"``) also checks the actions, pays
 rewards, redraws goals, builds numeric infos, counts towards ``max_cycles`` and returns
-``np.int64`` observations. Target: it costs at most 2x the minimal env per agent-step, for
+0-d int64 array observations. Target: it costs at most 2x the minimal env per agent-step, for
 1 and 4 agents (16 is reported too).
 
 Both envs run in the same process, interleaved in short rounds, on the same pre-drawn

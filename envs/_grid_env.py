@@ -19,16 +19,49 @@ bool, a float, a numpy integer, an int subclass, an unknown or missing agent) mi
 goes to the checked path, which accepts or rejects it as :meth:`GridWorldEnv.check_action`
 says. A miss only costs time, never a wrong move (on other Pythons than CPython the fast
 table is empty and every step takes the checked path).
+
+Observations: every form is a numpy array in a ``Box``, as PettingZoo's checks expect
+(``api_test`` warns "Observation is not a NumPy array" otherwise) and as SuperSuit's
+observation wrappers need (they read the ``Box``'s low, high, shape and dtype). The
+default ``"index"`` is the state as a **0-d int64 array** in
+``Box(0, n_states - 1, shape=(), dtype=int64)``:
+
+* 0-d rather than shape ``(1,)``: a 0-d integer array behaves like the int it holds, so
+  tabular code keeps working unchanged (``int(obs)``, ``q[obs]`` is a row of ``q``, a
+  list index, ``obs == 3`` is one bool; ``Box.contains`` and ``Discrete.contains`` both
+  accept it), whereas ``q[obs]`` with a ``(1,)`` array is silently a ``(1, n)`` block,
+  ``int()`` of it is an error in numpy 2, and PettingZoo's ``api_test`` warns
+  "Observation is a single number". Like every array it is unhashable: key dicts and
+  sets by ``int(obs)``. SuperSuit's ``dtype_v0``, ``flatten_v0``, ``black_death_v3`` and
+  vector envs take it as it is; its wrappers written for 1-D or larger observations
+  (``pad_observations_v0``, ``normalize_obs_v0``, ``frame_stack_v1``,
+  ``agent_indicator_v0``, ``max_observation_v0``) go after ``flatten_v0``, which gives
+  the ``(1,)`` form (tests/test_envs_ecosystem.py runs these pipelines).
+* ``Box`` rather than ``Discrete``: SuperSuit's wrappers and vector envs take ``Box``
+  spaces only; the number of states is ``int(space.high) + 1`` (or ``layout.n_states``).
+* int64: the state exactly, and the dtype the observation had before it was an array.
+* Shared and read-only: one array per state, made at construction and returned whenever
+  a forager is there, so an observation cannot be changed in place (like the immutable
+  ``np.int64`` it replaces; ``obs.copy()`` gives a writable one) and a step costs no more
+  than before. A fresh array per forager and step measured 13-37% more step time for
+  1-16 foragers (``benchmarks/env_speed.py``), over its 2x budget at 16.
+
+``"coords"`` and ``"onehot"`` are fresh float32 arrays on every step (writable). For
+neural-network learners (Stable-Baselines3, RLlib) ``"onehot"`` is the 1-D vector their
+default networks expect; a state number fed as one float is a poor input.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
+import pettingzoo
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import AECEnv, ParallelEnv
@@ -106,7 +139,7 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
             dict(zip(_ACTION_IDS, row, strict=True)) if _ACTION_IDS else {} for row in self._moves
         ]
         self._room_of = layout.room_labels.tolist()
-        self._observe = _observer(layout, observation)
+        self._observe_all = _observer(layout, observation)
         self._renderer = GridRenderer(layout) if render_mode is not None else None
         self.agents: list[str] = []
         self.np_random: np.random.Generator | None = None
@@ -142,8 +175,7 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
         self.agents = self.possible_agents[:]
         self._has_reset = True
         self._start_task()
-        observe = self._observe
-        observations = {a: observe(p) for a, p in zip(self.agents, self._positions, strict=True)}
+        observations = dict(zip(self.agents, self._observe_all(self._positions), strict=True))
         if self.render_mode == "human":
             self.render()
         return observations, self._infos(self.agents, self._positions)
@@ -177,7 +209,7 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
         self._positions = positions
         self._cycle += 1
         rewards, infos = self._apply_rules(agents, positions)
-        observations = dict(zip(agents, map(self._observe, positions), strict=False))
+        observations = dict(zip(agents, self._observe_all(positions), strict=False))
         terminations = self._all_false.copy()
         if self._cycle < self.max_cycles:
             truncations = terminations.copy()
@@ -223,6 +255,31 @@ class GridWorldEnv(ParallelEnv[str, Any, int]):
         grid[np.arange(self.n_agents), self._positions] = 1.0
         self._task_state(grid[self.n_agents :])
         return grid.ravel()
+
+    @property
+    def spec(self) -> pettingzoo.EnvSpec:
+        """This environment's registration, with the arguments it was made with.
+
+        ``id`` (``metadata["id"]``, e.g. ``"mlmdp/rooms_foraging-v0"``) names the
+        environment and its version (``spec.version``, also ``metadata["version"]``);
+        ``entry_point`` is the parallel one, ``max_cycles`` and ``kwargs`` are this env's
+        (a layout as its map text; the defaults are the registered spec's,
+        ``pettingzoo.spec("parallel", id)``). ``pettingzoo.make("parallel", env.spec)``
+        makes an environment like this one. A new spec on every call (specs are immutable).
+        """
+        registered = pettingzoo.spec("parallel", self.metadata["id"])
+        kwargs = {name: getattr(self, name) for name in argument_defaults(type(self))}
+        kwargs = {
+            name: value.text if isinstance(value, GridLayout) else value
+            for name, value in kwargs.items()
+        }
+        max_cycles = kwargs.pop("max_cycles")
+        return pettingzoo.EnvSpec(
+            id=registered.id,
+            entry_point=registered.entry_point,
+            kwargs=kwargs,
+            max_cycles=max_cycles,
+        )
 
     @property
     def positions(self) -> dict[str, int]:
@@ -356,6 +413,12 @@ class ActionCheckWrapper(BaseWrapper):
         return str(self.env)
 
 
+def argument_defaults(env_class: type[GridWorldEnv]) -> dict[str, Any]:
+    """The keyword arguments of ``env_class`` with their defaults (what is registered)."""
+    parameters = inspect.signature(env_class.__init__).parameters.values()
+    return {p.name: p.default for p in parameters if p.default is not inspect.Parameter.empty}
+
+
 def aec_factories(
     parallel_env: Callable[..., GridWorldEnv],
 ) -> tuple[Callable[..., AECEnv], Callable[..., AECEnv]]:
@@ -379,9 +442,10 @@ _MISSING = object()
 _ACTION_IDS = tuple(map(id, range(N_ACTIONS))) if sys.implementation.name == "cpython" else ()
 
 
-def _observation_space(layout: GridLayout, observation: str) -> spaces.Space:
+def _observation_space(layout: GridLayout, observation: str) -> spaces.Box:
     if observation == "index":
-        return spaces.Discrete(layout.n_states)
+        # 0-d int64 (module docstring, "Observations"); n_states is int(high) + 1
+        return spaces.Box(0, layout.n_states - 1, shape=(), dtype=np.int64)
     if observation == "coords":
         # A dimension of one cell gets high 1, not 0, so the Box is never degenerate.
         high = np.maximum([layout.rows - 1, layout.cols - 1], 1).astype(np.float32)
@@ -389,13 +453,20 @@ def _observation_space(layout: GridLayout, observation: str) -> spaces.Space:
     return spaces.Box(0.0, 1.0, shape=(layout.n_states,), dtype=np.float32)
 
 
-def _observer(layout: GridLayout, observation: str) -> Callable[[int], Any]:
-    """A function from state to observation (fresh arrays for the Box forms)."""
+def _observer(layout: GridLayout, observation: str) -> Callable[[list[int]], Iterator[np.ndarray]]:
+    """A function from the foragers' states to their observations (an iterator).
+
+    ``"index"``: shared read-only 0-d arrays; ``"coords"``, ``"onehot"``: fresh arrays.
+    """
     if observation == "index":
-        return tuple(np.int64(state) for state in range(layout.n_states)).__getitem__
+        # One read-only 0-d array per state, shared (module docstring, "Observations").
+        indices = tuple(np.array(state, dtype=np.int64) for state in range(layout.n_states))
+        for index in indices:
+            index.flags.writeable = False
+        return functools.partial(map, indices.__getitem__)
     if observation == "coords":
         coords = layout.cells.astype(np.float32)
-        return lambda state: coords[state].copy()
+        return functools.partial(map, lambda state: coords[state].copy())
     n_states = layout.n_states
 
     def onehot(state: int) -> np.ndarray:
@@ -403,7 +474,7 @@ def _observer(layout: GridLayout, observation: str) -> Callable[[int], Any]:
         vector[state] = 1.0
         return vector
 
-    return onehot
+    return functools.partial(map, onehot)
 
 
 def _positive_int(name: str, value: object) -> int:

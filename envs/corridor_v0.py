@@ -10,7 +10,7 @@
 | Agents             | `n_agents` (default 1)                                       |
 | Action Shape       | (1,)                                                         |
 | Action Values      | Discrete(5)                                                  |
-| Observation Shape  | `()` index, `(2,)` coords, `(n_states,)` onehot              |
+| Observation Shape  | `()` index (0-d array), `(2,)` coords, `(n_states,)` onehot  |
 | Observation Values | index `[0, n_states)`; coords `[0, n_states - 1]`; onehot {0, 1} |
 | State Shape        | `(n_agents * n_states,)`                                     |
 | State Values       | {0, 1}                                                       |
@@ -26,7 +26,9 @@ inside, ``{s, s ± 1}`` (1/2 each) at the ends (``env.unwrapped.passive_dynamics
 end, leave the forager where it is. Foragers may share a cell.
 
 ## Observation Space
-``observation="index"`` (default): ``np.int64`` in ``Discrete(n_states)``.
+``observation="index"`` (default, for tabular agents): the state as a read-only 0-d
+``int64`` array in ``Box(0, n_states - 1, shape=(), dtype=int64)`` (``int(obs)``,
+``q[obs]`` work as with an int; why 0-d and ``Box``: :mod:`envs._grid_env`).
 ``"coords"``: float32 ``(row, col)``, ``Box`` with high ``(1, n_states - 1)`` (a 1-cell
 dimension gets high 1, so the box is not degenerate). ``"onehot"``: float32 of shape
 ``(n_states,)``.
@@ -49,7 +51,7 @@ observation, and ``env.unwrapped.positions`` for any observation type.
 observation="index", render_mode=None)``; ``env()`` and ``raw_env()`` take the same.
 
 ## Version History
-* v0: initial release.
+* v0: initial release (``metadata["id"]``, ``metadata["version"]``: 0).
 """
 
 from __future__ import annotations
@@ -61,7 +63,12 @@ from envs.layout import GridLayout
 class CorridorEnv(GridWorldEnv):
     """The corridor as a PettingZoo ``ParallelEnv`` (see the module docstring)."""
 
-    metadata = {**GridWorldEnv.metadata, "name": "corridor_v0"}
+    metadata = {
+        **GridWorldEnv.metadata,
+        "name": "corridor_v0",
+        "id": "mlmdp/corridor-v0",
+        "version": 0,
+    }
 
     def __init__(
         self,

@@ -10,7 +10,7 @@
 | Agents             | `n_agents` (default 1)                                            |
 | Action Shape       | (1,)                                                              |
 | Action Values      | Discrete(5)                                                       |
-| Observation Shape  | `()` index, `(2,)` coords, `(n_states,)` onehot                   |
+| Observation Shape  | `()` index (0-d array), `(2,)` coords, `(n_states,)` onehot       |
 | Observation Values | index `[0, n_states)`; coords `[0, rows-1] x [0, cols-1]`; onehot {0, 1} |
 | State Shape        | `((n_agents + n_goals) * n_states,)`, n_goals = n_agents or 1     |
 | State Values       | {0, 1}                                                            |
@@ -33,8 +33,11 @@ the room's remaining rewards vanish and a new goal room is drawn among the other
 ``Discrete(5)``: 0 stay, 1 up, 2 down, 3 left, 4 right; a move into a wall stays.
 
 ## Observation Space
-``observation="index"`` (default): ``np.int64`` in ``Discrete(n_states)``; ``"coords"``:
-float32 ``(row, col)`` in ``Box``; ``"onehot"``: float32 of shape ``(n_states,)``.
+``observation="index"`` (default, for tabular agents): the state as a read-only 0-d
+``int64`` array in ``Box(0, n_states - 1, shape=(), dtype=int64)`` (``int(obs)``,
+``q[obs]`` work as with an int; why 0-d and ``Box``: :mod:`envs._grid_env`).
+``"coords"``: float32 ``(row, col)`` in ``Box``; ``"onehot"``: float32 of shape
+``(n_states,)`` (the one to give Stable-Baselines3 or RLlib networks).
 
 ## Rewards
 +1.0 to a forager whose cell after the step is a rewarded cell of its goal (staying on one
@@ -55,7 +58,7 @@ goal_mode="independent", max_cycles=50_000, observation="index", render_mode=Non
 ``env()`` and ``raw_env()`` take the same. Every room must get at least one rewarded cell.
 
 ## Version History
-* v0: initial release.
+* v0: initial release (``metadata["id"]``, ``metadata["version"]``: 0).
 """
 
 from __future__ import annotations
@@ -108,7 +111,12 @@ def as_layout(layout: GridLayout | str | os.PathLike[str]) -> GridLayout:
 class GridForagingEnv(ForagingEnv):
     """Foraging on any layout as a PettingZoo ``ParallelEnv`` (see the module docstring)."""
 
-    metadata = {**ForagingEnv.metadata, "name": "grid_foraging_v0"}
+    metadata = {
+        **ForagingEnv.metadata,
+        "name": "grid_foraging_v0",
+        "id": "mlmdp/grid_foraging-v0",
+        "version": 0,
+    }
 
     def __init__(
         self,

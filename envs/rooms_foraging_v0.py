@@ -10,7 +10,7 @@
 | Agents             | `n_agents` (default 1)                                            |
 | Action Shape       | (1,)                                                              |
 | Action Values      | Discrete(5)                                                       |
-| Observation Shape  | `()` index, `(2,)` coords, `(n_states,)` onehot                   |
+| Observation Shape  | `()` index (0-d array), `(2,)` coords, `(n_states,)` onehot       |
 | Observation Values | index `[0, n_states)`; coords `[0, rows-1] x [0, cols-1]`; onehot {0, 1} |
 | State Shape        | `((n_agents + n_goals) * n_states,)`, n_goals = n_agents or 1     |
 | State Values       | {0, 1}                                                            |
@@ -37,9 +37,12 @@ use one generator, seeded by ``reset(seed=...)``: one seed gives one goal-room s
 ``Discrete(5)``: 0 stay, 1 up, 2 down, 3 left, 4 right; a move into a wall stays.
 
 ## Observation Space
-``observation="index"`` (default, for tabular agents): ``np.int64`` in
-``Discrete(n_states)``. ``"coords"``: float32 ``(row, col)`` in ``Box``. ``"onehot"``:
-float32 of shape ``(n_states,)``. Foragers do not observe the rewards.
+``observation="index"`` (default, for tabular agents): the state as a read-only 0-d
+``int64`` array in ``Box(0, n_states - 1, shape=(), dtype=int64)`` (``int(obs)``,
+``q[obs]`` work as with an int; why 0-d and ``Box``: :mod:`envs._grid_env`).
+``"coords"``: float32 ``(row, col)`` in ``Box``. ``"onehot"``: float32 of shape
+``(n_states,)`` (the one to give Stable-Baselines3 or RLlib networks). All are numpy
+arrays, so SuperSuit's ``Box`` wrappers apply. Foragers do not observe the rewards.
 
 ## Rewards
 +1.0 to a forager whose cell *after* the step (after moving, staying or bumping a wall) is
@@ -63,7 +66,7 @@ reward_fraction=0.5, goal_mode="independent", max_cycles=50_000, observation="in
 render_mode=None)``; ``env()`` and ``raw_env()`` take the same.
 
 ## Version History
-* v0: initial release.
+* v0: initial release (``metadata["id"]``, ``metadata["version"]``: 0).
 """
 
 from __future__ import annotations
@@ -76,7 +79,12 @@ from envs.layout import GridLayout
 class RoomsForagingEnv(ForagingEnv):
     """The corridor of rooms foraging task as a PettingZoo ``ParallelEnv`` (module docstring)."""
 
-    metadata = {**ForagingEnv.metadata, "name": "rooms_foraging_v0"}
+    metadata = {
+        **ForagingEnv.metadata,
+        "name": "rooms_foraging_v0",
+        "id": "mlmdp/rooms_foraging-v0",
+        "version": 0,
+    }
 
     def __init__(
         self,

@@ -1,15 +1,17 @@
 """PettingZoo's own checks, and ours, on every environment with 1 and 3 foragers.
 
 Every layout here is non-square (corridors are 1 x n, the rooms corridor 3 x 15, the grid
-map 3 x 9). PettingZoo's checks run with UserWarnings turned into errors, except two
-warnings that the spaces imply: ``"index"`` observations are numpy scalars, not arrays,
-and a ``"coords"`` observation at the top-left cell is (0, 0).
+map 3 x 9). PettingZoo's checks run with UserWarnings turned into errors, except one
+warning that the spaces imply: an observation of state 0 (``"index"``) or of the top-left
+cell (``"coords"``) is all zeros. Every observation is a numpy array (no "Observation is
+not a NumPy array"); the ecosystem pipelines are in test_envs_ecosystem.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import inspect
 import types
 import warnings
 from dataclasses import dataclass, field
@@ -87,7 +89,6 @@ observations = pytest.mark.parametrize("observation", OBSERVATIONS)
 def strict_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
-        warnings.filterwarnings("ignore", "Observation is not a NumPy array", UserWarning)
         warnings.filterwarnings("ignore", "Observation numpy array is all zeros", UserWarning)
         yield
 
@@ -213,7 +214,8 @@ def test_observations_lie_in_their_spaces_with_the_space_dtype(case, observation
             assert value.dtype == space.dtype
             state = env.unwrapped.positions[agent]
             if observation == "index":
-                assert type(value) is np.int64 and value == state
+                assert type(value) is np.ndarray and value.shape == () and value == state
+                assert not value.flags.writeable  # shared per state, like an np.int64
             elif observation == "coords":
                 assert value.tolist() == list(layout.cell_of(state))
             else:
@@ -249,7 +251,9 @@ def test_spaces_are_fixed_objects_equal_across_agents(case):
 
 def test_index_and_onehot_spaces():
     env = rooms_foraging_v0.parallel_env()
-    assert env.observation_space("forager_0") == gymnasium.spaces.Discrete(519)
+    space = env.observation_space("forager_0")
+    assert space == gymnasium.spaces.Box(0, 518, shape=(), dtype=np.int64)
+    assert int(space.high) + 1 == env.layout.n_states
     onehot = rooms_foraging_v0.parallel_env(observation="onehot")
     assert onehot.observation_space("forager_0").shape == (519,)
     assert onehot.observation_space("forager_0").dtype == np.float32
@@ -278,6 +282,34 @@ def test_supersuit_vector_env_smoke(observation):
     vec.close()
 
 
+def test_index_observations_work_as_ints_and_are_read_only():
+    env = rooms_foraging_v0.parallel_env(n_agents=2)
+    observations, _ = env.reset(seed=0)
+    obs = observations["forager_0"]
+    q = np.zeros((env.layout.n_states, 5))
+    assert q[obs].shape == (5,) and int(obs) == 202 and list(range(519))[obs] == 202
+    assert gymnasium.spaces.Discrete(519).contains(obs)
+    assert {int(obs): 1} == {202: 1}
+    # both foragers are on the start state: one shared array, which cannot be changed
+    assert observations["forager_1"] is obs
+    with pytest.raises(ValueError, match="read-only"):
+        obs += 1
+    assert int(env.step({"forager_0": 0, "forager_1": 0})[0]["forager_0"]) == 202
+    writable = obs.copy()
+    writable += 1
+    assert int(writable) == 203
+
+
+@pytest.mark.parametrize("observation", ["coords", "onehot"])
+def test_box_observations_are_fresh_writable_arrays(observation):
+    env = rooms_foraging_v0.parallel_env(n_agents=2, observation=observation)
+    observations, _ = env.reset(seed=0)
+    first, second = observations.values()
+    assert first is not second and first.flags.writeable
+    first[...] = 7
+    assert not (env.step({"forager_0": 0, "forager_1": 0})[0]["forager_0"] == 7).any()
+
+
 # ------------------------------------------------------------- factories and registry
 @pytest.mark.parametrize(
     ("env_id", "module", "n_states"),
@@ -296,11 +328,44 @@ def test_registered_on_import(env_id, module, n_states):
     aec = pettingzoo.make("aec", env_id.split("-v")[0])  # latest version
     assert isinstance(aec, pettingzoo.AECEnv)
     assert isinstance(aec.unwrapped, module.parallel_env)
+    assert aec.metadata["id"] == env_id and aec.metadata["version"] == 0
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         import importlib
 
         importlib.reload(envs)  # registering again does not warn
+
+
+@pytest.mark.parametrize("module", [corridor_v0, rooms_foraging_v0, grid_foraging_v0])
+def test_registered_specs_hold_the_defaults(module):
+    defaults = {
+        name: parameter.default
+        for name, parameter in inspect.signature(module.parallel_env).parameters.items()
+    }
+    env_id = module.parallel_env.metadata["id"]
+    for env_type, factory in [("parallel", "parallel_env"), ("aec", "env")]:
+        spec = pettingzoo.spec(env_type, env_id)
+        assert spec.entry_point == f"{module.__name__}:{factory}"
+        assert spec.version == 0 and spec.namespace == "mlmdp"
+        assert spec.max_cycles == defaults["max_cycles"] is not None
+        assert {**spec.kwargs, "max_cycles": spec.max_cycles} == defaults
+    made = pettingzoo.make("parallel", env_id)
+    assert made.max_cycles == defaults["max_cycles"]
+    assert made.spec == pettingzoo.spec("parallel", env_id)
+
+
+def test_a_made_env_names_its_id_version_and_arguments_in_its_spec():
+    env = pettingzoo.make("parallel", "mlmdp/rooms_foraging-v0", n_agents=3, max_cycles=9)
+    spec = env.spec
+    assert (spec.id, spec.name, spec.version) == ("mlmdp/rooms_foraging-v0", "rooms_foraging", 0)
+    assert spec.max_cycles == 9 and spec.kwargs["n_agents"] == 3
+    again = pettingzoo.make("parallel", spec)  # the spec makes a like environment
+    assert (again.n_agents, again.max_cycles, again.spec) == (3, 9, spec)
+    direct = grid_foraging_v0.parallel_env(layout=GRID_MAP, observation="onehot")
+    assert direct.spec.id == "mlmdp/grid_foraging-v0"
+    assert direct.spec.kwargs["layout"] == direct.layout.text  # the map, as plain data
+    assert pettingzoo.make("parallel", direct.spec).layout == direct.layout
+    assert pettingzoo.make("aec", "mlmdp/corridor-v0").unwrapped.spec.id == "mlmdp/corridor-v0"
 
 
 @pytest.mark.parametrize("module", [corridor_v0, rooms_foraging_v0, grid_foraging_v0])
@@ -319,7 +384,11 @@ def test_factories_and_metadata(module):
         "render_modes": ["ansi", "rgb_array", "human"],
         "is_parallelizable": True,
         "render_fps": 10,
+        "id": "mlmdp/" + name.replace("_v0", "-v0"),
+        "version": 0,
     }
+    assert raw.metadata["id"] == checked.metadata["id"] == parallel.metadata["id"]
+    assert checked.metadata["version"] == 0
     assert str(parallel) == str(checked) == name
     assert module.__doc__.count("## ") >= 8 and "origin" in module.__doc__
 

@@ -22,14 +22,30 @@ STEPS = 2_000
 
 
 def _canon(value):
-    """A plain, type-tagged form of ``value`` for hashing."""
+    """A plain, type-tagged form of ``value`` for hashing.
+
+    A 0-d array (the ``"index"`` observation, an ``np.int64`` scalar when the digests were
+    computed) is hashed as its scalar, so the digests still pin the values; that it is a
+    read-only 0-d int64 array is checked in ``trajectory_digest`` and in test_envs_api.
+    """
     if isinstance(value, dict):
         return tuple((key, _canon(item)) for key, item in value.items())
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value[()]
     if isinstance(value, np.ndarray):
         return ("ndarray", str(value.dtype), value.shape, value.tolist())
     if isinstance(value, (np.integer, np.floating, np.bool_)):
         return (type(value).__name__, value.item())
     return (type(value).__name__, value)
+
+
+def _is_index_array(obs) -> bool:
+    return (
+        type(obs) is np.ndarray
+        and obs.shape == ()
+        and obs.dtype == np.int64
+        and not obs.flags.writeable
+    )
 
 
 def trajectory_digest(env, steps: int = STEPS, seed: int = 7) -> str:
@@ -48,7 +64,10 @@ def trajectory_digest(env, steps: int = STEPS, seed: int = 7) -> str:
             actions = {agent: np.int64(value) for agent, value in zip(env.agents, row, strict=True)}
         else:
             actions = dict(zip(env.agents, row, strict=True))
-        record = tuple(_canon(part) for part in env.step(actions))
+        step = env.step(actions)
+        if env.unwrapped.observation == "index":
+            assert all(_is_index_array(obs) for obs in step[0].values())
+        record = tuple(_canon(part) for part in step)
         if foraging:
             record += (_canon(env.goal_rooms), _canon(env.goal_states), _canon(env.positions))
         records.append(record)
