@@ -11,9 +11,15 @@ Each spec's ``max_cycles`` and ``kwargs`` are the environment's own defaults
 (``pettingzoo.spec("parallel", "mlmdp/rooms_foraging-v0").max_cycles == 50_000``), and a
 made environment names its id and version in ``metadata`` (``"id"``, ``"version"``, and
 PettingZoo's ``"name"``, e.g. ``"rooms_foraging_v0"``) and in ``env.unwrapped.spec``.
+
+``__mlmdp_marl__ = True`` marks this package as mlmdp-marl's: an unrelated PyPI package is
+also called ``envs`` (see :mod:`envs._identity`).
 """
 
 from __future__ import annotations
+
+# Set before any submodule is imported: each checks it (envs._identity).
+__mlmdp_marl__ = True
 
 from importlib.metadata import PackageNotFoundError as _NoDistribution
 from importlib.metadata import version as _distribution_version

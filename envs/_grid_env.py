@@ -69,6 +69,7 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 from pettingzoo.utils.wrappers import BaseWrapper
 
+from envs import _identity  # noqa: F401  (refuses a foreign top-level 'envs')
 from envs.layout import ACTION_NAMES, N_ACTIONS, GridLayout
 from envs.render import GridRenderer
 

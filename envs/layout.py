@@ -30,6 +30,8 @@ import numpy.typing as npt
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from envs import _identity  # noqa: F401  (refuses a foreign top-level 'envs')
+
 WALL, FLOOR, DOOR, START = "#", ".", "D", "S"
 MAP_CHARACTERS = frozenset(WALL + FLOOR + DOOR + START)
 

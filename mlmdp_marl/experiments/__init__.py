@@ -16,6 +16,7 @@ modules and are reached through :mod:`mlmdp_marl.experiments.cli`.
 
 from __future__ import annotations
 
+from mlmdp_marl.experiments._envs_check import require_envs
 from mlmdp_marl.experiments.plots import plot_bars, plot_curves
 from mlmdp_marl.experiments.results import (
     environment_info,
@@ -43,6 +44,8 @@ from mlmdp_marl.experiments.stats import (
     paired_test,
     summarise,
 )
+
+require_envs()  # a clear ImportError if 'envs' is the unrelated PyPI package of that name
 
 __all__ = [
     "BACKENDS",
