@@ -8,7 +8,7 @@ import pettingzoo
 import envs  # registers mlmdp/corridor-v0, mlmdp/rooms_foraging-v0, mlmdp/grid_foraging-v0
 
 env = pettingzoo.make("parallel", "mlmdp/rooms_foraging-v0", n_agents=4)  # 519 states
-observations, infos = env.reset(seed=0)
+observations, infos = env.reset(seed=0)  # {"forager_0": array(202), ...}: 0-d int64 arrays
 rng = np.random.default_rng(0)
 while env.agents:  # 50,000 steps; actions: 0 stay, 1 up, 2 down, 3 left, 4 right
     actions = {agent: int(rng.integers(5)) for agent in env.agents}
