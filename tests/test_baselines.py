@@ -199,9 +199,14 @@ def test_sweeper_checks_the_start_cell_by_staying():
 def test_agents_reject_bad_observations(kind, observation):
     agent = make_agents(GridLayout.from_rooms_corridor(1, 3), seed=0)[kind]
     assert agent.n_states == 9
-    with pytest.raises(ValueError, match="observation"):
+    error = (
+        ValueError
+        if isinstance(observation, (int, np.integer)) and not isinstance(observation, bool)
+        else TypeError
+    )
+    with pytest.raises(error, match="observation"):
         agent.act(observation)
-    with pytest.raises(ValueError, match="observation_next"):
+    with pytest.raises(error, match="observation_next"):
         agent.observe(0, 0, 0.0, observation)
 
 

@@ -91,26 +91,31 @@ def check_agent_id(agent_id: object) -> str:
     return agent_id
 
 
-def check_state(value: object, name: str, n_states: int) -> int:
-    """``value`` as an int state index in ``0 .. n_states - 1``, else ValueError naming ``name``.
+def check_state(value: object, name: str, n_states: int, owner: str = "") -> int:
+    """``value`` as an int state index in ``0 .. n_states - 1``: the one check of a state.
 
     Accepts Python and numpy integers and 0-d integer arrays (the env's ``"index"``
-    observation); rejects bool, floats, coordinates and one-hot vectors.
+    observation); a bool, float, coordinates or a one-hot vector is a TypeError, an index out
+    of range a ValueError, each naming ``name`` (and ``owner``, the agent, when given).
     """
-    if type(value) in _FAST_INT_TYPES:
-        if 0 <= value < n_states:
-            return int(value)
-    elif isinstance(value, np.ndarray) and value.shape == () and value.dtype.kind in "iu":
-        value = value[()]
+    kind = type(value)
+    if kind in _FAST_INT_TYPES and 0 <= value < n_states:
+        return int(value)
+    if kind is np.ndarray and value.shape == () and value.dtype.kind in "iu":
+        value = int(value)
     elif isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
         shape = f" of shape {value.shape}" if isinstance(value, np.ndarray) else ""
-        raise ValueError(
+        raise TypeError(
             f"{name} must be a state index (an int in 0 .. {n_states - 1}, the env's "
-            f'observation="index"); got {type(value).__name__}{shape}: {value!r}'
+            f'observation="index"); got {kind.__name__}{shape}: {value!r}'
+            + (f" for {owner}" if owner else "")
         )
-    if not 0 <= value < n_states:
-        raise ValueError(f"{name} must be a state index in 0 .. {n_states - 1}; got {value!r}")
-    return int(value)
+    if 0 <= value < n_states:
+        return int(value)
+    raise ValueError(
+        f"{name} must be a state index in 0 .. {n_states - 1}; got {value!r}"
+        + (f" for {owner}" if owner else "")
+    )
 
 
 def check_action(action: object, n_actions: int) -> int:

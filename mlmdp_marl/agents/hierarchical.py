@@ -37,7 +37,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from mlmdp_marl.agents.base import as_generator, check_agent_id
+from mlmdp_marl.agents.base import as_generator, check_agent_id, check_state
 from mlmdp_marl.agents.config import ForagerConfig
 from mlmdp_marl.agents.mixture import mixture_choice
 from mlmdp_marl.agents.tables import basis_rows, state_table
@@ -436,31 +436,7 @@ class HierarchicalForager:
         return view.shared_counts if self.config.count_scope == "shared" else self.counts
 
     def _state(self, observation: object, name: str) -> int:
-        kind = type(observation)
-        if kind is int or kind is _INT64:
-            state = int(observation)
-            if 0 <= state < self.n_states:
-                return state
-        if isinstance(observation, (bool, np.bool_)) or not isinstance(
-            observation, (int, np.integer)
-        ):
-            if (
-                isinstance(observation, np.ndarray)
-                and observation.shape == ()
-                and np.issubdtype(observation.dtype, np.integer)
-            ):
-                observation = int(observation)
-            else:
-                raise TypeError(
-                    f"{name} must be a state index (observation='index'); got "
-                    f"{type(observation).__name__} for {self.agent_id}"
-                )
-        state = int(observation)
-        if not 0 <= state < self.n_states:
-            raise ValueError(
-                f"{name} must lie in [0, {self.n_states}); got {state} for {self.agent_id}"
-            )
-        return state
+        return check_state(observation, name, self.n_states, self.agent_id)
 
     def _bind(self, view: object) -> None:
         """Check a view seen for the first time."""
