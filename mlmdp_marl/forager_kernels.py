@@ -446,7 +446,7 @@ def draw_index(weights: np.ndarray, uniform: float) -> int:
 
 @njit(cache=True)
 def controlled_row(probs: np.ndarray, desirability: np.ndarray) -> np.ndarray:
-    """a(x|s) = p(x|s) z(x) / G[z](s) over one row's support (E3), (r,) -> (r,); where G[z] is
+    """``a(x|s) = p(x|s) z(x) / G[z](s)`` over one row's support (E3), (r,) -> (r,); where G[z] is
     0 or not finite, a = p / sum p."""
     r = probs.size
     out = np.empty(r)
@@ -497,7 +497,8 @@ def target_desirability(
         target_frontier: (r,) frontier desirability at the next states.
         weights: (n,) the forager's copy weights; scale: its frontier scale s.
         counts: (n_states,) the forager's visit counts; targets: (r,) the next states.
-        frontier_optimism, sharpness: kappa_opt and the base layer's beta.
+        frontier_optimism: kappa_opt.
+        sharpness: the base layer's beta.
     """
     r = slots.size
     out = np.empty(r)

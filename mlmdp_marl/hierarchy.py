@@ -153,7 +153,8 @@ class HierarchyLayer:
 
         Args:
             state: a state of ``lmdp`` (index into ``augmented_lmdp`` too).
-            boundary_reward, subtask_reward: the task, as in :meth:`task_log_weights`.
+            boundary_reward: the task's real boundary rewards, as in :meth:`task_log_weights`.
+            subtask_reward: the task's subtask rewards, as in :meth:`task_log_weights`.
 
         Returns:
             (next_states, probabilities): next_states index ``augmented_lmdp``, so subtask t is

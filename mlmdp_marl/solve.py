@@ -123,7 +123,8 @@ def factorize(
             elimination sign-stable), "iterative" (BiCGSTAB, Jacobi-preconditioned; its tolerance
             is normwise, so it is accurate only near max z) or "auto" (LU up to
             ``ITERATIVE_THRESHOLD`` interior states).
-        rtol, max_iter: tolerance and iteration cap of the iterative method.
+        rtol: relative tolerance of the iterative method.
+        max_iter: iteration cap of the iterative method.
     """
     if not isinstance(lmdp, LMDP):
         raise TypeError(f"lmdp must be an LMDP; got {type(lmdp).__name__}")
@@ -796,7 +797,7 @@ def optimal_policy(lmdp: LMDP, log_desirability: np.ndarray) -> sp.csr_array:
 
     Returns:
         CSR array of shape (n_states, n_states). Row s of an interior state is a*(.|s), with
-        support inside that of p(.|s); where no desirable state is reachable (G[z](s) = 0) the row
+        support inside that of p(.|s); where no desirable state is reachable (``G[z](s) = 0``) the row
         falls back to p(.|s). Boundary rows are self-loops (absorbing).
     """
     log_z = np.asarray(log_desirability, dtype=np.float64)

@@ -80,7 +80,9 @@ def plot_subtasks(
         plot_subtasks(hierarchy, cells, "subtasks.png")
 
     Args:
-        source, cells, layout_shape: see :func:`subtask_images`.
+        source: see :func:`subtask_images`.
+        cells: see :func:`subtask_images`.
+        layout_shape: see :func:`subtask_images`.
         path: where to save the figure (PNG, PDF, ...); None returns it unsaved.
         n_columns: panels per row (default: all in one row up to 5, else 5; use 1 for long
             corridors).

@@ -185,7 +185,8 @@ def play(
         agents: agent_id -> forager (``act``/``observe``, see ``agents.base.Forager``).
         seed: passed to ``env.reset(seed=...)``.
         steps: steps to run (>= 1); None runs until every agent is done.
-        libraries, after_step: as for :func:`step_loop`.
+        libraries: as for :func:`step_loop`.
+        after_step: as for :func:`step_loop`.
         checkpoints: steps at which to report cumulative goals (each in 1 .. steps).
 
     Returns:

@@ -73,7 +73,9 @@ def plot_curves(
         unit: the column of independent runs (usually ``"seed"``); see
             :func:`mlmdp_marl.experiments.stats.summarise`.
         hue_order: the order of the lines; default the order first seen.
-        title, xlabel, ylabel: labels; the axis labels default to the column names.
+        title: the figure title.
+        xlabel: the x-axis label (default: the column name).
+        ylabel: the y-axis label (default: the column name).
         formats: file formats among ``"png"``, ``"pdf"``, ``"svg"``.
 
     Returns:
@@ -135,8 +137,11 @@ def plot_bars(
         path: where to save; the suffix is replaced by each of ``formats``.
         hue: an optional column splitting each position into side-by-side bars.
         unit: the column of independent runs (usually ``"seed"``).
-        order, hue_order: the order of positions and of bars within a position.
-        title, xlabel, ylabel: labels; the axis labels default to the column names.
+        order: the order of the positions.
+        hue_order: the order of the bars within a position.
+        title: the figure title.
+        xlabel: the x-axis label (default: the column name).
+        ylabel: the y-axis label (default: the column name).
         formats: file formats among ``"png"``, ``"pdf"``, ``"svg"``.
 
     Returns:

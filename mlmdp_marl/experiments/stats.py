@@ -183,7 +183,8 @@ def paired_comparison(
     Args:
         rows: tidy rows.
         value: the numeric column compared.
-        baseline, treatment: the two values of the ``condition`` column.
+        baseline: the value of the ``condition`` column of the baseline runs.
+        treatment: the value of the ``condition`` column compared with it.
         pair_by: the columns identifying a pair; runs of one seed share a seed by construction.
         condition: the column holding the condition.
 
