@@ -7,8 +7,8 @@ Measures, for 50,000 steps of one forager:
   tau in {0.05, 0.1} x beta in {0.05, 0.1, 0.5, 1}: tuned on seeds 100-102, the best setting
   of each reported on seeds 0-9;
 * the sweeper (``SweeperForager``) on 20, 50 and 100 rooms and on a 2D grid of 4 x 5 rooms,
-  seeds 0-9, and, as a check of the environment, a literal re-implementation
-  of I.3's corridor sweeper (shuttle along the door row; after a whole round trip without a
+  seeds 0-9, and, as a check of the environment, a literal re-implementation of our first
+  design's corridor sweeper (shuttle along the door row; after a whole round trip without a
   goal, walk to the nearest cell not checked since the last goal).
 
 Run (from the repository root, with the project installed or ``PYTHONPATH=.``):
@@ -73,7 +73,7 @@ def rooms_grid_map(n_rows: int, n_cols: int, room_size: int = 5) -> str:
 
 
 class CorridorShuttle:
-    """Spec I.3's sweeper, literally, for the corridor of rooms only (a cross-check).
+    """Our first design's sweeper, literally, for the corridor of rooms only (a cross-check).
 
     Shuttles along the door row from end to end (starting rightwards); once it has turned at
     both ends since its last goal (a whole round trip of the row), it walks by BFS to the

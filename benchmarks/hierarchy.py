@@ -4,7 +4,7 @@
    both layers ([20, 4]), and rooms given at the base ([rooms, 4]).
 2. scikit-learn's NMF against the plain numpy multiplicative-update loop (E21) on the same full
    basis, the same start and the same number of iterations: time and final KL divergence.
-3. The instruction scale beta_r (E17) on the H.15 task (4-rooms, k = 4, goal in one room).
+3. The instruction scale beta_r (E17) on the four-rooms rollout task (k = 4, goal in one room).
 
 Run: ``python benchmarks/hierarchy.py [--threads 1]``. BLAS is limited to ``--threads`` threads
 (default 1): on a shared 2-core machine multi-threaded OpenBLAS oversubscribes and runs the

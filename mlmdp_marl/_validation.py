@@ -1,7 +1,7 @@
 """Argument checks shared by the public entry points.
 
 Every check raises ``TypeError`` or ``ValueError`` naming the argument, what was expected and what
-came, before any state changes (ARCHITECTURE section 6).
+came, before any state changes.
 """
 
 from __future__ import annotations

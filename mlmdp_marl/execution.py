@@ -8,7 +8,7 @@ below), times ``instruction_scale`` (beta_r). Both rows are the augmented rows (
 layer's policy is computed on, so a = P gives r = 0. The layer below then recomposes its task
 (E9-E10 with Q_aug = I): log task weights ``[r_b, r_t] / lambda``.
 
-One physical step at base state s (D.5, with D.4's rule for deeper stacks):
+One physical step at base state s (docs/algorithm.md, section 4), for any depth of stack:
 1. sample x ~ a^0(.|s) over [interior, boundary, subtasks];
 2. if x is subtask t: activate layer 1 at t (no time passes, s does not move). An activated layer
    l at state t samples y ~ a^l(.|t); if y is one of its own subtasks u, it activates layer l+1 at
@@ -86,7 +86,8 @@ def activate(
     instruction_scale: float = DEFAULT_INSTRUCTION_SCALE,
     counts: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Activate ``layer`` (>= 1) at ``state`` and return its instruction to ``layer - 1`` (D.4).
+    """Activate ``layer`` (>= 1) at ``state`` and return its instruction to ``layer - 1``
+    (docs/algorithm.md, section 4).
 
     If the layer has subtasks of its own, it samples one next state of its policy; a sample in its
     subtasks activates ``layer + 1`` first (recursively, once), whose instruction replaces
@@ -153,7 +154,8 @@ def hierarchical_rollout(
     instruction_scale: float = DEFAULT_INSTRUCTION_SCALE,
     initial_subtask_reward: float = 0.0,
 ) -> RolloutResult:
-    """Run the hierarchy on a task from ``start`` (D.5), one physical step at a time.
+    """Run the hierarchy on a task from ``start``, one physical step at a time
+    (docs/algorithm.md, section 4).
 
     Args:
         hierarchy: the stack (:func:`mlmdp_marl.hierarchy.build_hierarchy`).
@@ -223,7 +225,8 @@ def _sample_physical(
     probabilities: np.ndarray,
     rng: np.random.Generator,
 ) -> int:
-    """Sample a move with the subtask mass masked out and renormalised (D.4)."""
+    """Sample a move with the subtask mass masked out and renormalised (docs/algorithm.md,
+    section 4)."""
     physical = next_states < base.lmdp.n_states
     masked = probabilities * physical
     if not masked.sum() > 0:  # all physical mass underflowed: fall back to the passive row

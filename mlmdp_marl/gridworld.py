@@ -61,7 +61,7 @@ def _check_map(text_map: Sequence[str]) -> tuple[str, ...]:
 
 
 def corridor_of_rooms_map(n_rooms: int = 20, room_size: int = 5) -> tuple[str, ...]:
-    """The corridor of rooms (SEED Fig. 4): ``room_size`` rows, rooms side by side.
+    """The corridor of rooms (the paper's Fig. 4): ``room_size`` rows, rooms side by side.
 
     Room r spans columns ``(room_size + 1) r .. (room_size + 1) r + room_size - 1``; the wall column
     after it has one door in the middle row. 20 rooms of 5x5 give 5 rows x 119 columns and

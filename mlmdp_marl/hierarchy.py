@@ -11,7 +11,8 @@ Row form (``P[s, s_next]``, rows sum to one; the column forms of Saxe et al. tra
 
 ``V = Rtil_IT^T F`` (expected visits to each interior state, per unit of start mass) is one sparse
 LU of ``I - Rtil_II`` and a transposed solve with one right-hand side per subtask. The full-basis
-copies (E11) that NMF factors are virtual: they are never exits of the chain used here (D.6).
+copies (E11) that NMF factors are virtual: they are never exits of the chain used here
+(docs/algorithm.md, section 3; docs/matlab_comparison.md).
 
 A layer's augmented LMDP numbers its states as the layer's own states followed by one state per
 subtask (``subtask_states``). Layer l+1's LMDP has the subtasks of layer l as interior states
@@ -412,7 +413,7 @@ def build_hierarchy(
 
     For each layer l, ``subtasks[l]`` is either an integer k (NMF: factor the layer's full basis
     (E11, copies with ``boundary_mass``, virtual) into k subtasks (E18-E21) and give them access
-    ``alpha * D / max(D)`` (E.2)) or a raw access matrix of shape (n_interior_l, k) (given
+    ``alpha * D / max(D)`` (E19)) or a raw access matrix of shape (n_interior_l, k) (given
     subtasks, e.g. :func:`membership_access` of the rooms). Then E12 and E8 at layer l, and
     E13-E16 for layer l+1.
 
@@ -422,7 +423,8 @@ def build_hierarchy(
         alpha: peak access mass of NMF subtasks, in (0, 1].
         boundary_mass: eps of the full basis fed to NMF.
         higher_layer_reward: "expected" (E16) or "constant"; see :func:`higher_layer_lmdp`.
-        nmf_options: NMF settings (:class:`NMFOptions`), default sklearn with nndsvda.
+        nmf_options: NMF settings (:class:`NMFOptions`); default ``NMFOptions()``: scikit-learn's
+            KL multiplicative updates from ``init="columns"``, 3 restarts.
 
     Returns:
         Hierarchy whose every layer's LMDP is a valid LMDP.

@@ -1,7 +1,7 @@
 """Subtask discovery by non-negative matrix factorisation (Earle et al. 2018).
 
     (E18)  Z ~ D W,        D >= 0 (n_states, k),   W >= 0 (k, n_tasks)
-    (E19)  access = alpha * D / max(D)              (row form of P_t = alpha Dbar^T, E.2)
+    (E19)  access = alpha * D / max(D)              (row form of the paper's P_t = alpha D)
     (E20)  D_KL(Z || DW) = sum_ij [ Z_ij log(Z_ij / (DW)_ij) - Z_ij + (DW)_ij ]
     (E21)  W <- W * (D^T (Z / DW)) / (D^T 1),    D <- D * ((Z / DW) W^T) / (1 W^T)
 
@@ -90,7 +90,7 @@ class NMFOptions:
 
 @dataclass(frozen=True, eq=False)
 class SubtaskFactors:
-    """The factors of a full basis (E18), with D normalised to a peak of 1 (E.2).
+    """The factors of a full basis (E18), with D normalised to a peak of 1 (E19).
 
     Attributes:
         subtask_desirability: D / max(D), shape (n_states, n_subtasks); column t is subtask t.
@@ -193,7 +193,7 @@ def initial_factors(
 ) -> tuple[np.ndarray, np.ndarray]:
     """A start (D0, W0) for multiplicative updates.
 
-    "random": D0, W0 ~ U(0.1, 1.1), scaled so that mean(D0 W0) = mean(Z) (E.1).
+    "random": D0, W0 ~ U(0.1, 1.1), scaled so that mean(D0 W0) = mean(Z).
     "columns": D0 = k columns of Z chosen by farthest-point sampling in cosine similarity (the
     first at random, then each time the column least similar to all chosen ones), divided by
     their peak; W0 from 20 W-updates of (E21) with D0 fixed, starting from a constant.
@@ -334,7 +334,7 @@ def discover_subtasks(
         options: solver, initialisation, restarts, iterations and seed (:class:`NMFOptions`).
 
     Returns:
-        SubtaskFactors with D normalised to a peak of 1 (E.2) and columns in centroid order.
+        SubtaskFactors with D normalised to a peak of 1 (E19) and columns in centroid order.
 
     Raises:
         ValueError: ``full_basis`` not 2-D, negative or non-finite; ``n_subtasks`` out of range.
@@ -373,7 +373,7 @@ def discover_subtasks(
 
 
 def subtask_access(subtask_desirability: object, alpha: float = 0.05) -> np.ndarray:
-    """Raw subtask access ``alpha * D / max(D)`` (E19 with E.2), row form.
+    """Raw subtask access ``alpha * D / max(D)`` (E19), row form.
 
     Args:
         subtask_desirability: D of shape (n_interior, n_subtasks), non-negative, not all zero

@@ -8,12 +8,13 @@ exponentiated interior reward and the desirability basis of the layer's virtual 
     layer l + 1  interior = subtask states of layer l; dynamics by (E12-E15) on layer l's model
                  with access ``P_t = alpha D / max D`` (E19) from that layer's NMF factors D.
 
-Growth (F.2-F.3): every ``k^l`` new states at layer l a subtask is born (new factor column = mean
-of the existing ones, all ones for the first), which is a new interior state of layer l + 1.
-Fine-tuning (F.4): warm-started KL multiplicative updates (E21) of ``Z_copies ~ D W``. The target
-is Z_copies with entries below ``nmf_threshold`` of their column's peak dropped, solved in column
-blocks and stored sparse (:func:`copy_basis_target`); the updates are exact KL updates on it and
-need ``D W`` only at its entries, so no (n, n) array is ever formed (issue 6).
+Growth (docs/algorithm.md, sections 6.2-6.3): every ``k^l`` new states at layer l a subtask is
+born (new factor column = mean of the existing ones, all ones for the first), which is a new
+interior state of layer l + 1. Fine-tuning (docs/algorithm.md, section 6.4): warm-started KL
+multiplicative updates (E21) of ``Z_copies ~ D W``. The target is Z_copies with entries below
+``nmf_threshold`` of their column's peak dropped, solved in column blocks and stored sparse
+(:func:`copy_basis_target`); the updates are exact KL updates on it and need ``D W`` only at
+its entries, so no (n, n) array is ever formed (issue 6).
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ class OnlineConfig:
         state_reward: r_i^0, the base interior reward per step.
         temperature: lambda at every layer.
         boundary_mass: eps_b, the passive mass of each virtual copy (E11).
-        access_scale: alpha in ``P_t = alpha D / max D`` (E19, E.2).
+        access_scale: alpha in ``P_t = alpha D / max D`` (E19).
         genesis_factors: k^l for layers 0 .. L-2; the hierarchy has ``len + 1`` layers. Empty:
             a flat library (the base layer only: no subtasks, factors or higher layers), what
             foragers that never read the hierarchy (explore, passive) need.
@@ -109,7 +110,7 @@ class OnlineConfig:
         birth_boost: factor on a new subtask's birth block in its first column of D
             (:func:`grow_factors`); 1 turns it off (duplicate subtasks then survive; on 50 rooms
             2 of 10 seeds failed with it and 4 of 10 without it, docs/RESULTS.md).
-        birth_scope: which k^0 discoveries make a layer-0 subtask (F.2 with several foragers):
+        birth_scope: which k^0 discoveries make a layer-0 subtask (docs/algorithm.md, section 7):
             "library" (every k^0 states new to the library, in discovery order, whoever found
             them, seeded on those states), "creator" (born as with "library", but seeded on the
             last k^0 states that its creator, the forager whose discovery completed the k^0,
@@ -124,7 +125,8 @@ class OnlineConfig:
             map-only member) all five are the same, bit for bit.
         higher_interval: with a ``buffer_size``, library steps between re-estimates of the
             higher layers from the buffer.
-        buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
+        buffer_size: transitions kept for the higher-layer estimate (docs/algorithm.md,
+            section 6.5); None keeps all.
     """
 
     state_reward: float = -1.0
@@ -238,7 +240,7 @@ SPEC_DEFAULTS = {
     "instruction_sharpness": 10.0,
     "higher_novelty_sharpness": 10.0,
 }
-"""Our first design's F.8 / I.4 proposals where the tuned defaults differ from them."""
+"""Our first, untuned proposals where the tuned defaults differ (docs/algorithm.md, section 8)."""
 
 
 @dataclass(frozen=True)
@@ -378,7 +380,8 @@ def dense_copy_basis(model: LayerModel) -> np.ndarray:
 def build_base_layer(
     passive_dynamics: sp.csr_array, states: np.ndarray, config: OnlineConfig
 ) -> LayerModel:
-    """Layer 0 on the seen states (F.1): known local rows, unseen neighbours as the frontier.
+    """Layer 0 on the seen states: known local rows, unseen neighbours as the frontier
+    (docs/algorithm.md, section 6.1).
 
     Args:
         passive_dynamics: the environment's CSR passive dynamics over all its states.
@@ -442,9 +445,10 @@ def build_higher_layer(
         factors: layer l's NMF factors (their D gives the access, E19).
         config: settings (access_scale, higher_reward, higher_cost).
         subtask_ids: global ids of the layer's subtasks, shape (n_subtasks,).
-        buffer_states: local indices of layer-l states in the experience buffer (F.5); the
-            estimate is restricted to them (mass leaving them is lost, then rows renormalised).
-            None uses every state, which is the offline construction exactly.
+        buffer_states: local indices of layer-l states in the experience buffer
+            (docs/algorithm.md, section 6.5); the estimate is restricted to them (mass leaving
+            them is lost, then rows renormalised). None uses every state, which is the offline
+            construction exactly.
     """
     access = access_matrix(factors, config)
     interior, frontier, into_subtasks = _augmented_blocks(model, access)
@@ -467,7 +471,7 @@ def build_higher_layer(
     ok = (start_mass > 0) & (total > 0)
     flows[ok] /= total[ok, None]
     flows[~ok] = 0.0
-    flows[~ok, :-1] = 1.0 / flows.shape[0]  # no estimate yet: uniform (SEED 3.1)
+    flows[~ok, :-1] = 1.0 / flows.shape[0]  # no estimate yet: uniform (the paper's section 3.1)
     if config.higher_reward == "constant":
         reward = np.full(flows.shape[0], -config.higher_cost)
     else:
@@ -511,7 +515,8 @@ def grow_factors(
     boost: float = BIRTH_BOOST,
     birth_rows: Sequence[np.ndarray] | None = None,
 ) -> FactorPair:
-    """Extend factors to ``n_states`` rows and ``n_subtasks`` columns (SEED 3.1; F.3).
+    """Extend factors to ``n_states`` rows and ``n_subtasks`` columns (the paper's section 3.1;
+    docs/algorithm.md, section 6.3).
 
     New state rows of D are the per-column mean (new columns of W the per-row mean); a new
     subtask column of D is the mean of D's columns and a new row of W the mean of W's rows; the

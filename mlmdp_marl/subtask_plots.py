@@ -1,4 +1,5 @@
-"""Desirability heatmaps of discovered subtasks over a grid layout (like Earle 2018 / SEED Fig. 3d).
+"""Desirability heatmaps of discovered subtasks over a grid layout (like Earle et al. 2018 and
+the paper's Fig. 3d).
 
 matplotlib is an optional extra; it is imported inside :func:`plot_subtasks` only.
 """

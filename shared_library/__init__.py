@@ -1,4 +1,4 @@
-"""The task library and hierarchy that many foragers share (ARCHITECTURE sections 2 and 4).
+"""The task library and hierarchy that many foragers share.
 
 Modules: :mod:`~shared_library.library` (the library: members, records, the commit schedule,
 views), :mod:`~shared_library.birth` (subtask-discovery rules), :mod:`~shared_library.provenance`

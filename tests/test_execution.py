@@ -38,7 +38,7 @@ def three_layers(four_rooms):
 
 
 def test_instruction_sum_identity(three_layers) -> None:
-    """H.14: sum_t r_t = beta_r (non-interior mass of P minus that of a), 1e-12."""
+    """sum_t r_t = beta_r (non-interior mass of P minus that of a), 1e-12."""
     rng = np.random.default_rng(1)
     for upper in three_layers.layers[1:]:
         subtask_reward = rng.normal(size=upper.n_subtasks) if upper.n_subtasks else None
@@ -54,7 +54,7 @@ def test_instruction_sum_identity(three_layers) -> None:
 
 
 def test_instruction_is_zero_when_the_policy_is_passive(four_rooms) -> None:
-    """H.14: with a = P (z constant: zero rewards everywhere) r_t = 0."""
+    """With a = P (z constant: zero rewards everywhere) r_t = 0."""
     lmdp, _ = four_rooms
     flat = lmdp.with_boundary_reward(np.zeros(1))
     zero = type(lmdp)(flat.passive_dynamics, np.zeros(lmdp.n_states), flat.boundary_states)
@@ -67,7 +67,7 @@ def test_instruction_is_zero_when_the_policy_is_passive(four_rooms) -> None:
 
 
 def test_hierarchical_rollouts_reach_the_goal_from_every_room(two_layers, four_rooms) -> None:
-    """H.15: 4-rooms, k = 4 NMF subtasks, goal in one room: 100 of 100 rollouts from every other
+    """4-rooms, k = 4 NMF subtasks, goal in one room: 100 of 100 rollouts from every other
     room reach it within 500 steps."""
     lmdp, labels = four_rooms
     goal_room = labels[lmdp.boundary_states[0]]

@@ -89,7 +89,7 @@ def monte_carlo_first_exit(layer, n_rollouts: int, rng: np.random.Generator):
 
 
 def test_higher_layer_matches_monte_carlo(chain_layer) -> None:
-    """H.7: E15 rows vs 20,000 first-exit rollouts from rho_t, every entry within 4 s.e."""
+    """E15 rows vs 20,000 first-exit rollouts from rho_t, every entry within 4 s.e."""
     n_rollouts = 20_000
     counts, mean_reward, reward_error = monte_carlo_first_exit(
         chain_layer, n_rollouts, np.random.default_rng(2024)
@@ -112,7 +112,7 @@ def test_higher_layer_matches_monte_carlo(chain_layer) -> None:
 
 
 def test_stack_identity(four_rooms) -> None:
-    """H.8: row sums of [R_TT, R_TB] equal the start masses (1e-12)."""
+    """Row sums of [R_TT, R_TB] equal the start masses (1e-12)."""
     lmdp, _ = four_rooms
     hierarchy = build_hierarchy(lmdp, [4])
     flows = first_exit_flows(hierarchy.layers[0])

@@ -1,7 +1,8 @@
 """Task bases, composition, task weights and the full basis (E8-E11).
 
-References: dense numpy solves of Todorov's form (E2'), single-task solves of hand-built LMDPs,
-hand-computed non-negative least squares, and the linearity/Jensen facts of section C.2.
+References: dense numpy solves of Todorov's form of (E1), single-task solves of hand-built LMDPs,
+hand-computed non-negative least squares, and the linearity/Jensen facts of docs/algorithm.md,
+section 3.
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def test_input_basis_is_copied():
 
 
 # --------------------------------------------------------------------------------------------
-# Composition (E9), H.4
+# Composition (E9)
 # --------------------------------------------------------------------------------------------
 
 

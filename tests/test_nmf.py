@@ -26,7 +26,7 @@ from mlmdp_marl.nmf import (
 
 @pytest.fixture(scope="module")
 def four_rooms_basis() -> tuple[np.ndarray, np.ndarray]:
-    """H.10 fixture: 104 free cells, r_i = -0.1, eps_b = 0.05, no real boundary."""
+    """Fixture: 104 free cells, r_i = -0.1, eps_b = 0.05, no real boundary."""
     passive, cells = grid_passive_dynamics(FOUR_ROOMS_MAP)
     assert len(cells) == 104
     Z = closed_full_basis_block(passive, np.full(len(cells), -0.1), boundary_mass=0.05)
@@ -82,7 +82,7 @@ def test_kl_divergence_is_zero_for_an_exact_factorisation() -> None:
     ids=["sklearn-columns", "sklearn-random-5x1000", "sklearn-nndsvda", "numpy-columns-5x1000"],
 )
 def test_four_rooms_factors_are_rooms(four_rooms_basis, options: NMFOptions) -> None:
-    """H.10: every factor holds >= 0.85 of its mass in one room; room purity >= 0.95."""
+    """Every factor holds >= 0.85 of its mass in one room; room purity >= 0.95."""
     Z, labels = four_rooms_basis
     factors = discover_subtasks(Z, 4, options=options)
     D = factors.subtask_desirability
@@ -93,7 +93,7 @@ def test_four_rooms_factors_are_rooms(four_rooms_basis, options: NMFOptions) -> 
 
 
 def test_corridor_of_rooms_one_factor_per_room(corridor_basis) -> None:
-    """H.10: the 20-room corridor with k = 20, each factor concentrated in one room."""
+    """The 20-room corridor with k = 20, each factor concentrated in one room."""
     Z, labels = corridor_basis
     factors = discover_subtasks(Z, 20, options=NMFOptions(max_iter=300))
     masses = room_masses(factors.subtask_desirability, labels, 20)
@@ -130,7 +130,7 @@ def test_deterministic_given_seed(four_rooms_basis, solver: str) -> None:
 
 
 def test_normalisation_and_access(four_rooms_basis) -> None:
-    """E.2: D / max(D) with W rescaled (DW unchanged); access = alpha * D / max(D)."""
+    """E19: D / max(D) with W rescaled (DW unchanged); access = alpha * D / max(D)."""
     Z, _ = four_rooms_basis
     factors = discover_subtasks(Z, 4)
     assert isinstance(factors, SubtaskFactors)

@@ -65,7 +65,7 @@ def chain():
     return P, states, factors
 
 
-# ----------------------------------------------------------------------------- layer 0 (F.1)
+# --------------------------------------------------- layer 0 (docs/algorithm.md, section 6.1)
 def test_base_layer_matches_dense_first_exit_solves(chain) -> None:
     P, states, _ = chain
     cfg = OnlineConfig(state_reward=-0.3, boundary_mass=0.1, frontier_optimism=0.7)
@@ -105,7 +105,7 @@ def test_base_layer_on_seen_states_of_rooms_sends_unseen_mass_to_the_frontier() 
     )
 
 
-# ----------------------------------------------------------------------------- H.11 exactness
+# -------------------------------------------------- exactness (docs/algorithm.md, section 6.5)
 @pytest.mark.parametrize("reward", ["accumulated", "constant"])
 def test_higher_layer_equals_the_dense_construction(chain, reward) -> None:
     P, states, factors = chain
@@ -129,7 +129,7 @@ def test_higher_layer_equals_the_dense_construction(chain, reward) -> None:
 
 
 def test_higher_layer_equals_the_offline_hierarchy(chain) -> None:
-    """H.11: buffer None, all interior states seen, fixed factors == mlmdp_marl.hierarchy."""
+    """Buffer None, all interior states seen, fixed factors == mlmdp_marl.hierarchy."""
     P, states, factors = chain
     cfg = OnlineConfig(higher_reward="accumulated", state_reward=-0.2)
     model = build_base_layer(P, states, cfg)
@@ -143,7 +143,7 @@ def test_higher_layer_equals_the_offline_hierarchy(chain) -> None:
         flows.subtask_to_subtask.sum(1) + flows.subtask_to_boundary.sum(1),
         flows.start_mass,
         rtol=1e-12,
-    )  # stack identity (H.8)
+    )  # stack identity
     offline = higher_layer_lmdp(layer, higher_layer_reward="expected", flows=flows)
     dyn = offline.passive_dynamics.toarray()
     np.testing.assert_allclose(np.asarray(online.interior_dynamics), dyn[:3, :3], atol=1e-13)
@@ -180,14 +180,16 @@ def test_buffer_without_a_subtasks_start_mass_gives_a_uniform_row() -> None:
         model, factors, cfg, subtask_ids=np.arange(2), buffer_states=np.arange(12)
     )
     dyn = np.asarray(higher.interior_dynamics)
-    np.testing.assert_allclose(dyn[1], [0.5, 0.5])  # no estimate yet: uniform (SEED 3.1)
+    # no estimate yet: uniform (the paper's section 3.1)
+    np.testing.assert_allclose(dyn[1], [0.5, 0.5])
     assert higher.frontier_mass[1] == 0.0
     assert dyn[0].sum() + higher.frontier_mass[0] == pytest.approx(1.0, abs=1e-12)
     assert dyn[0, 0] > 0.5  # its own room's access dominates
 
 
 def test_buffer_estimate_converges_as_the_walk_covers_the_layer(capsys) -> None:
-    """F.5 plug-in estimate on the random walk's support -> full estimate (exact at coverage)."""
+    """Plug-in estimate (docs/algorithm.md, section 6.5) on the random walk's support -> full
+    estimate (exact at coverage)."""
     layout = GridLayout.from_rooms_corridor(4, 5)
     P = layout.passive_dynamics()
     states = np.arange(P.shape[0])
@@ -217,13 +219,13 @@ def test_buffer_estimate_converges_as_the_walk_covers_the_layer(capsys) -> None:
     slope = np.polyfit(np.log(sizes[:3]), np.log(mean_err[:3]), 1)[0]
     with capsys.disabled():
         print(
-            f"\n[F.5 buffer estimate] n={sizes} max-abs={np.round(max_err, 4).tolist()} "
+            f"\n[buffer estimate] n={sizes} max-abs={np.round(max_err, 4).tolist()} "
             f"mean-abs={np.round(mean_err, 5).tolist()} log-log slope of mean-abs={slope:.2f}"
         )
     assert slope < -0.3
 
 
-# ----------------------------------------------------------------------------- H.12 genesis
+# --------------------------------------------------- genesis (docs/algorithm.md, section 6.2)
 def test_rows_of_every_layer_and_the_frontier_sum_to_one_after_every_commit() -> None:
     env = rooms_env(n_agents=3)
     passive, moves, agents = env_tables(env)
@@ -242,7 +244,7 @@ def test_rows_of_every_layer_and_the_frontier_sum_to_one_after_every_commit() ->
             layers_seen.add(index)
         with_subtasks = [f for f in view.factors if f.n_subtasks]
         if with_subtasks and not first_factors_seen:
-            first_factors_seen = True  # F.3: the very first factors are all ones ...
+            first_factors_seen = True  # section 6.3: the very first factors are all ones ...
             D = with_subtasks[0].subtask_factor
             expected = np.ones(D.shape)
             for j in range(D.shape[1]):  # ... but for each subtask's birth block (grow_factors)
@@ -283,7 +285,7 @@ def test_grow_factors_initialises_new_rows_and_subtasks_with_means() -> None:
     assert D.shape == (4, 3)  # inputs untouched
 
 
-# ----------------------------------------------------------------------------- H.13 sign
+# --------------------------------------------- novelty sign (docs/algorithm.md, section 6.6)
 def exploration_row(counts, state, sharpness=3.0, seen=None):
     n = len(counts)
     P = corridor_passive(n)
@@ -319,7 +321,7 @@ def test_unseen_neighbours_are_optimistic_frontier() -> None:
 
 
 def test_forager_exploration_sign_through_the_library() -> None:
-    """H.13 with the HierarchicalForager: shared counts decreasing to the right."""
+    """The novelty sign with the HierarchicalForager: shared counts decreasing to the right."""
     from envs import corridor_v0
     from mlmdp_marl.agents import ForagerConfig, HierarchicalForager
     from mlmdp_marl.experience import Experience
@@ -343,7 +345,7 @@ def test_forager_exploration_sign_through_the_library() -> None:
     assert right - left > 4 * se, (right, left)
 
 
-# ----------------------------------------------------------------------------- F.4 NMF
+# ------------------------------------------------ online NMF (docs/algorithm.md, section 6.4)
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_refine_factors_never_increases_the_kl_divergence(seed) -> None:
     rng = np.random.default_rng(seed)

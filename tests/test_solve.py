@@ -1,8 +1,9 @@
 """First-exit solves, optimal control and sampling (E1-E4, log space).
 
-Every check compares against an independent reference: a hand computation, Todorov's form (E2')
+Every check compares against an independent reference: a hand computation, Todorov's form of (E1)
 solved densely with numpy, the power iteration (E4), a log-space Thomas sweep of the corridor
-recurrence, the analytic decay rate of A.5, or Monte Carlo.
+recurrence, the analytic decay rate of z along a corridor (docs/algorithm.md, section 1), or
+Monte Carlo.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def test_minus_infinity_exit_has_zero_desirability():
 
 
 # --------------------------------------------------------------------------------------------
-# H.1: solve = power iteration = Todorov's form
+# Solve = power iteration = Todorov's form
 # --------------------------------------------------------------------------------------------
 
 
@@ -112,7 +113,7 @@ def test_solve_equals_power_iteration_and_todorov_form(seed, temperature):
     )
     solution = solve_desirability(lmdp)
     power = power_iteration(lmdp)
-    dense = dense_desirability(lmdp)  # (E2'), numpy dense
+    dense = dense_desirability(lmdp)  # Todorov's form of (E1), numpy dense
     assert power.converged and power.method == "power"
     np.testing.assert_allclose(solution.desirability, power.desirability, rtol=1e-10, atol=0)
     np.testing.assert_allclose(solution.desirability, dense, rtol=1e-12, atol=0)
@@ -241,7 +242,7 @@ def test_iterative_warns_when_it_hits_max_iter():
 
 
 # --------------------------------------------------------------------------------------------
-# Underflow: log-space solves (A.5)
+# Underflow: log-space solves (docs/algorithm.md, section 1)
 # --------------------------------------------------------------------------------------------
 
 
@@ -303,12 +304,12 @@ def test_forced_log_space_on_a_small_problem_matches_dense():
 
 
 # --------------------------------------------------------------------------------------------
-# H.2, H.3, H.9: optimal policy
+# Optimal policy
 # --------------------------------------------------------------------------------------------
 
 
 def _policy_checks(lmdp: LMDP, policy: sp.csr_array) -> None:
-    """H.3: rows sum to one, entries >= 0, support inside the passive support, exits absorb.
+    """Rows sum to one, entries >= 0, support inside the passive support, exits absorb.
 
     Sparse throughout, so that it runs on the 10,000-state corridor.
     """

@@ -271,7 +271,7 @@ def test_z_learning_without_samples_keeps_the_initial_values():
 
 @pytest.mark.parametrize("sampling", ["passive", "importance"])
 def test_multitask_z_learning_equals_per_task_z_learning(sampling):
-    """H.5: one (n_boundary, k) run equals k single-task runs on the same samples, exactly."""
+    """One (n_boundary, k) run equals k single-task runs on the same samples, exactly."""
     lmdp = random_chain(10, np.random.default_rng(11), n_boundary=3, temperature=0.6)
     behaviour = None
     if sampling == "importance":
@@ -303,7 +303,7 @@ def chain_for_convergence():
 
 
 def test_z_learning_converges_with_passive_sampling(chain_for_convergence):
-    """H.6, passive sampling (E5): 3000 episodes, eta = 50 / (50 + n(s))."""
+    """Passive sampling (E5): 3000 episodes, eta = 50 / (50 + n(s))."""
     lmdp, log_z_star = chain_for_convergence
     transitions = sample_transitions(lmdp, np.random.default_rng(0), n_episodes=3000)
     result = z_learning(lmdp, transitions, constant=50.0)
@@ -314,7 +314,7 @@ def test_z_learning_converges_with_passive_sampling(chain_for_convergence):
 
 
 def test_z_learning_converges_with_importance_sampling(chain_for_convergence):
-    """H.6, behaviour u = 0.5 a* + 0.5 P with (E6) weights."""
+    """Behaviour u = 0.5 a* + 0.5 P with (E6) weights."""
     lmdp, log_z_star = chain_for_convergence
     policy = optimal_policy(lmdp, log_z_star)
     behaviour = sp.csr_array(0.5 * policy + 0.5 * lmdp.passive_dynamics)

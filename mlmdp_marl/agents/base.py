@@ -12,7 +12,7 @@ shared library, or ``None`` (every baseline returns ``None``). Each forager owns
 ``np.random.Generator``, passed in at construction, so one seed gives one run, bit for bit.
 
 This module also holds the small checks the baselines share; they raise ``ValueError`` or
-``TypeError`` naming the argument, what was expected and what came (ARCHITECTURE section 6).
+``TypeError`` naming the argument, what was expected and what came.
 """
 
 from __future__ import annotations
