@@ -34,7 +34,6 @@ THIS_FILE = "tests/test_standalone.py"
 # (each entry is reported by the test below when it no longer has a hit, so none lingers).
 TEMPORARY_ALLOWED_FILES = frozenset(
     {
-        "docs/RESULTS.md",
         "mlmdp_marl/experiments/ablations.py",
         "mlmdp_marl/experiments/runner.py",
         "shared_library/library.py",
