@@ -457,6 +457,78 @@ def test_sigkill_during_save_leaves_a_loadable_previous_checkpoint(tmp_path) -> 
     assert load(path, (passive, moves, agents)).version == loaded.version
 
 
+STALLED_SAVE = r"""
+import os, sys, time
+sys.path[:0] = [sys.argv[2], sys.argv[3]]
+from library_fixtures import SMALL_CONFIG, env_tables, feed, random_walk_stream, rooms_env
+from shared_library import SharedTaskLibrary
+
+def stalled_replace(source, target):
+    # the save has written and fsynced its temporary file; it stops before the rename
+    print("R", source, flush=True)
+    time.sleep(600)
+
+P, M, agents = env_tables(rooms_env(n_agents=3))
+library = SharedTaskLibrary(P, M, SMALL_CONFIG, agents=agents)
+feed(library, random_walk_stream(P, agents, 0, 40, seed=int(sys.argv[4])))
+os.replace = stalled_replace
+library.save(sys.argv[1])
+"""
+
+
+def _killed_save(path, seed: int) -> str:
+    """Start a save of ``path`` in a child, SIGKILL it before its rename; its temporary file."""
+    child_env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", STALLED_SAVE, str(path), TESTS, ROOT, str(seed)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=child_env,
+        text=True,
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("R "), f"child ended early: {proc.stderr.read()}"
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    return line.split(maxsplit=1)[1].strip()
+
+
+def test_the_next_save_removes_the_temporaries_of_killed_saves(tmp_path, tables, stream) -> None:
+    import fcntl
+
+    library = grown(tables, stream, steps=60)
+    path = tmp_path / "lib.bin"
+    library.save(path)
+    before = path.read_bytes()
+    first = _killed_save(path, 1)  # left its complete, unrenamed temporary file
+    assert os.path.dirname(first) == str(tmp_path) and os.path.exists(first)
+    assert os.path.basename(first).startswith(".library-lib.bin.") and first.endswith(".tmp")
+    second = _killed_save(path, 2)  # a killed save also removes the stale ones before it
+    assert not os.path.exists(first) and os.path.exists(second)
+    assert sorted(os.listdir(tmp_path)) == sorted([os.path.basename(second), "lib.bin"])
+    assert path.read_bytes() == before  # the checkpoint is the previous one
+    legacy = tmp_path / ".library-k2j4x9qa.tmp"  # a killed save of an earlier version
+    legacy.write_bytes(b"partial")
+    live = tmp_path / ".library-other.bin.x1y2z3.tmp"  # a save in progress (it holds the lock)
+    handle = open(live, "wb")
+    fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+    try:
+        feed(library, stream[60:70])
+        library.save(path)
+        assert sorted(os.listdir(tmp_path)) == [live.name, "lib.bin"]  # the save in progress stays
+        assert load(path, tables).version == library.version
+    finally:
+        handle.close()  # that save ended (or died) without its rename: now stale
+    library.save(path)
+    assert sorted(os.listdir(tmp_path)) == ["lib.bin"]
+    assert load(path, tables).version == library.version
+
+
 # ----------------------------------------------------------------------------- continuation
 def continue_after_reload(tmp_path, tables, stream, config, stop, total):
     passive, moves, agents = tables
