@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
 import types
@@ -156,3 +158,64 @@ def test_python_dash_m_runs_the_same_cli():
     )  # fmt: skip
     assert completed.returncode == 0, completed.stderr
     assert completed.stdout.startswith("mlmdp-marl ")
+
+
+# ----------------------------------------------------------------------------- provenance
+def test_the_manifest_records_where_the_code_came_from(tmp_path):
+    pytest.importorskip("matplotlib")
+    run_toy(tmp_path / "run", "--backend", "serial")
+    _, manifest = read_results(tmp_path / "run")
+    source = manifest["source"]
+    assert source["version"] == manifest["packages"]["mlmdp-marl"]
+    assert len(source["files_sha256"]) == 64
+    assert manifest["git_revision"] == source["revision"]
+    assert source["revision_from"] in ("checkout", "vcs install", "install folder", None)
+
+
+def _git(folder, *arguments):
+    return subprocess.run(
+        ["git", "-C", str(folder), *arguments], capture_output=True, text=True, check=True,
+        env={"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
+             "GIT_COMMITTER_EMAIL": "t@t", "HOME": str(folder), "PATH": os.environ["PATH"]},
+    ).stdout.strip()  # fmt: skip
+
+
+def test_a_non_editable_install_records_its_version_and_build_commit(tmp_path, monkeypatch):
+    from mlmdp_marl.experiments import results
+
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    source = tmp_path / "source"  # the folder `pip install .` was run in: a git checkout
+    (source / "mlmdp_marl").mkdir(parents=True)
+    (source / "mlmdp_marl" / "core.py").write_text("x = 1\n")
+    (source / "README.md").write_text("not a package file\n")
+    _git(source, "init", "-q")
+    _git(source, "add", ".")
+    _git(source, "commit", "-q", "-m", "built from this")
+    head = _git(source, "rev-parse", "HEAD")
+    installed = tmp_path / "site" / "mlmdp_marl"  # what the install copied
+    installed.mkdir(parents=True)
+    (installed / "core.py").write_text("x = 1\n")
+    monkeypatch.setattr(results, "_git_state", lambda: (None, None))  # not run from a checkout
+    monkeypatch.setattr(
+        results, "_package_files", lambda: {"mlmdp_marl/core.py": installed / "core.py"}
+    )
+    monkeypatch.setattr(
+        results, "_direct_url", lambda: ("directory", source.resolve().as_uri(), None)
+    )
+    info = results.environment_info()
+    assert info["git_revision"] == head and info["git_dirty"] is False
+    assert info["source"]["revision_from"] == "install folder"
+    assert info["source"]["install"] == "directory" and info["source"]["version"]
+
+    (source / "mlmdp_marl" / "core.py").write_text("x = 2\n")  # the folder moved on
+    _git(source, "commit", "-q", "-am", "later")
+    info = results.environment_info()
+    assert info["git_revision"] is None and info["source"]["revision_from"] is None
+    assert info["source"]["files_sha256"]  # the code is still identified by its files
+
+    monkeypatch.setattr(  # pip install git+URL@commit records the commit itself
+        results, "_direct_url", lambda: ("vcs", "https://example.org/repo.git", "abc123")
+    )
+    info = results.environment_info()
+    assert info["git_revision"] == "abc123" and info["source"]["revision_from"] == "vcs install"

@@ -25,12 +25,21 @@ An experiment provides:
     the sweep on the chosen backend, write ``results.csv`` and ``manifest.json``.
 ``plot_results(rows: list[dict], manifest: dict, out_dir: Path, *, formats=("png",)) -> list[Path]``
     Draw the experiment's figures from its results (used by ``run`` and by ``mlmdp-marl plot``).
+
+Usage errors never reach a worker: argparse types refuse bad numbers, :func:`main` checks the
+common options (``--out`` is not an existing file, ``--layout`` names a layout or a readable
+valid map) before the experiment runs, and an experiment raises :class:`UsageError` for the
+rest (options that contradict each other, an environment that refuses its options) before its
+sweep starts. Each prints one line, ``mlmdp-marl COMMAND: error: argument --X: expected ...;
+got ...``, and exits with status 2. Without matplotlib (the ``experiments`` extra) the figures
+are skipped with a note, and the table, ``results.csv`` and ``manifest.json`` are still written.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -41,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from mlmdp_marl.experiments.layouts import LAYOUT_NAMES
 from mlmdp_marl.experiments.results import make_manifest, read_results, to_json_value, write_results
 from mlmdp_marl.experiments.runner import (
     BACKENDS,
@@ -55,13 +65,21 @@ from mlmdp_marl.experiments.stats import format_table, paired_comparison, summar
 __all__ = [
     "EXPERIMENTS",
     "FIGURES",
+    "UsageError",
+    "UsageExit",
     "add_common_arguments",
     "build_parser",
+    "draw_figures",
+    "env_refused",
     "load_experiment",
     "main",
+    "note",
+    "positive_int",
     "record_sweep",
     "resolve_runs",
     "toy_job",
+    "without_single_sem",
+    "wrote",
 ]
 
 EXPERIMENTS: dict[str, str] = {
@@ -80,6 +98,35 @@ PROGRAM = "mlmdp-marl"
 
 class ExperimentUnavailable(LookupError):
     """The experiment's module is not there (not written yet, or not installed)."""
+
+
+class UsageError(ValueError):
+    """A bad command line found after parsing (raised by an experiment's ``run`` before its
+    sweep starts): :func:`main` prints it as one line and exits with status 2. Its message
+    names the argument, what was expected and what was given (``argument --steps: expected
+    ...; got ...``)."""
+
+
+class UsageExit(SystemExit):
+    """The exit of a usage error: status 2 (``code``), the one-line message as its ``str``
+    (already printed on stderr)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(2)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line: ``PROG: error: MESSAGE (see PROG --help)``,
+    exiting with status 2 (:class:`UsageExit`)."""
+
+    def error(self, message: str):
+        line = f"{self.prog}: error: {message} (see {self.prog} --help)"
+        print(line, file=sys.stderr)
+        raise UsageExit(line)
 
 
 def load_experiment(name: str) -> Any:
@@ -109,6 +156,24 @@ def load_experiment(name: str) -> Any:
 
 
 # --- parser --------------------------------------------------------------------------------------
+
+
+def int_at_least(minimum: int) -> Callable[[str], int]:
+    """argparse type: an int >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected an integer >= {minimum}; got {text!r}"
+            ) from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}; got {value}")
+        return value
+
+    parse.__name__ = f"int_at_least_{minimum}"
+    return parse
 
 
 def positive_int(text: str) -> int:
@@ -180,7 +245,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
         "--layout",
         default=None,
         metavar="MAP",
-        help="a text-map file or layout name, for experiments on a grid layout",
+        help="a grid layout instead of the corridor of rooms: a layout name ("
+        + ", ".join(LAYOUT_NAMES)
+        + ") or a text-map file ('#' wall, '.' floor, 'D' door, 'S' start, one line per row)",
     )
     group.add_argument(
         "--no-progress", dest="progress", action="store_false", help="do not show a progress bar"
@@ -192,7 +259,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argument
     """The top-level parser, and the subparser of each experiment (for its ``add_arguments``)."""
     import mlmdp_marl
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROGRAM,
         description="Hierarchical RL with multitask LMDPs: experiments, sweeps and figures.",
     )
@@ -251,7 +318,10 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argument
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the command and return its exit status.
 
-    Usage errors (unknown option, bad value, unknown backend) exit with status 2 via argparse.
+    Usage errors (unknown option, bad value, unknown backend, an ``--out`` that is a file, a
+    ``--layout`` that is neither a layout name nor a valid map file, options an experiment
+    refuses with :class:`UsageError`) print one line and exit with status 2 (``SystemExit``),
+    before any run starts.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     parser, experiment_parsers = build_parser()
@@ -270,10 +340,113 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "plot":
         return _plot(args)
     args.experiment = name
+    subparser = experiment_parsers[name]
+    try:
+        _check_out(args.out)
+        if args.layout is not None:
+            _check_layout(args.layout)
+    except UsageError as error:
+        subparser.error(str(error))
     if args.out is None:
         stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
         args.out = Path("results") / f"{name}-{stamp}"
-    return int(experiment.run(args) or 0)
+    args.figures = figures_available()
+    if not args.figures:
+        note(
+            args,
+            "matplotlib is not installed (the 'experiments' extra), so no figures are drawn; "
+            "the table, results.csv and manifest.json are written as usual (pip install "
+            f"'mlmdp-marl[experiments]', then {PROGRAM} plot RESULTS_DIR draws them)",
+        )
+    try:
+        return int(experiment.run(args) or 0)
+    except UsageError as error:
+        subparser.error(str(error))
+
+
+def _check_out(out: Path | None) -> None:
+    """``--out`` must be a folder, or be creatable as one (no existing file on its path)."""
+    if out is None:
+        return
+    for place in (out, *out.parents):
+        if place.exists() or place.is_symlink():
+            if not place.is_dir():
+                what = "an existing file" if place == out else f"inside the file {str(place)!r}"
+                raise UsageError(
+                    f"argument --out: expected a results directory (new or existing); got "
+                    f"{str(out)!r}, {what}"
+                )
+            if not os.access(place, os.W_OK | os.X_OK):
+                raise UsageError(
+                    f"argument --out: expected a directory that can be written; got "
+                    f"{str(out)!r} ({str(place)!r} is not writable)"
+                )
+            return
+
+
+def _check_layout(layout: str) -> None:
+    from mlmdp_marl.experiments.layouts import resolve_layout
+
+    try:
+        resolve_layout(layout)
+    except ValueError as error:
+        raise UsageError(f"argument --layout: {error}") from None
+
+
+def figures_available() -> bool:
+    """True if matplotlib can be imported (the ``experiments`` extra)."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def note(args: argparse.Namespace | None, text: str) -> None:
+    """Print ``mlmdp-marl COMMAND: note: TEXT`` on stderr (something the user should know about
+    a run that is still made)."""
+    where = PROGRAM
+    command = getattr(args, "command", None)
+    if command:
+        where += f" {command}"
+        if command == "reproduce" and getattr(args, "experiment", None):
+            where += f" {args.experiment}"
+    print(f"{where}: note: {text}", file=sys.stderr)
+
+
+def draw_figures(
+    args: argparse.Namespace, plot_results: Callable[..., list[Path]], rows, manifest
+) -> list[Path]:
+    """The experiment's figures of ``rows`` in ``args.out``, or none without matplotlib (the
+    note says so once, before the sweep)."""
+    if not getattr(args, "figures", True):
+        return []
+    return plot_results(rows, manifest, args.out, formats=_formats(args))
+
+
+def wrote(out: Path, paths: Sequence[Path], *, manifest: bool = True) -> str:
+    """The closing line: ``wrote OUT/results.csv, OUT/manifest.json, figures...``."""
+    files = [Path(out) / "results.csv"] + ([Path(out) / "manifest.json"] if manifest else [])
+    return "wrote " + ", ".join(str(path) for path in [*files, *paths])
+
+
+def env_refused(args: argparse.Namespace, error: Exception) -> str:
+    """The :class:`UsageError` message of options the environment refuses (``error``)."""
+    if getattr(args, "layout", None) is not None:
+        return f"argument --layout: expected a layout the env accepts; got {args.layout}: {error}"
+    return f"argument --agents/--rooms: expected options the env accepts; got {error}"
+
+
+def single_run_note(args: argparse.Namespace, runs: int) -> bool:
+    """With one run per condition, say that no s.e.m. or paired test is computed; True then."""
+    if runs != 1:
+        return False
+    note(
+        args,
+        "one run per condition (--runs 1): the table shows means without a s.e.m. and no "
+        "paired test is made; use --runs 2 or more to compare conditions",
+    )
+    return True
 
 
 def _experiment_named(argv: Sequence[str]) -> str | None:
@@ -291,9 +464,21 @@ def _experiment_named(argv: Sequence[str]) -> str | None:
 
 def _plot(args: argparse.Namespace) -> int:
     try:
+        _check_out(args.out)
+    except UsageError as error:
+        print(f"{PROGRAM} plot: error: {error}", file=sys.stderr)
+        return 2
+    try:
         rows, manifest = read_results(args.results_dir)
     except (FileNotFoundError, ValueError) as error:
         print(f"{PROGRAM} plot: error: {error}", file=sys.stderr)
+        return 2
+    if not figures_available():
+        print(
+            f"{PROGRAM} plot: error: drawing figures needs matplotlib (the 'experiments' "
+            "extra): pip install 'mlmdp-marl[experiments]'",
+            file=sys.stderr,
+        )
         return 2
     name = manifest.get("experiment")
     try:
@@ -416,19 +601,22 @@ def _toy_run(args: argparse.Namespace) -> int:
     params = {"n_agents": 2, "n_steps": 200 if args.quick else 2000, "n_checkpoints": 5}
     specs = make_specs("toy", TOY_CONDITIONS, spawn_seeds(args.seed, runs), params=params)
     config = {"conditions": TOY_CONDITIONS, "params": params, "n_runs": runs, "layout": args.layout}
+    single = single_run_note(args, runs)
     rows, manifest = record_sweep(args, toy_job, specs, config=config)
-    paths = _toy_plot_results(rows, manifest, args.out, formats=_formats(args))
+    paths = draw_figures(args, _toy_plot_results, rows, manifest)
 
     last = max(row["checkpoint"] for row in rows)
     final = [row for row in rows if row["checkpoint"] == last]
     print(f"toy: {runs} runs x {len(TOY_CONDITIONS)} conditions, reward rate at step {last}")
     print(
         format_table(
-            summarise(final, by=["condition"], value="reward_rate", unit="seed"),
+            without_single_sem(
+                summarise(final, by=["condition"], value="reward_rate", unit="seed")
+            ),
             ["condition", "n", "mean", "sem"],
         )
     )
-    if runs >= 2:
+    if not single:
         comparison = paired_comparison(
             final, value="reward_rate", baseline="baseline", treatment="boosted"
         )
@@ -445,11 +633,13 @@ def _toy_run(args: argparse.Namespace) -> int:
                 ],
             )
         )
-    print(
-        f"wrote {args.out / 'results.csv'}, {args.out / 'manifest.json'}, "
-        + ", ".join(str(path) for path in paths)
-    )
+    print(wrote(args.out, paths))
     return 0
+
+
+def without_single_sem(summary: list[dict]) -> list[dict]:
+    """:func:`summarise` rows with the s.e.m. of a single run (nan) left out (``-``)."""
+    return [dict(row, sem=None) if row.get("n", 0) < 2 else row for row in summary]
 
 
 def _toy_plot_results(rows, manifest, out_dir, *, formats=("png",)) -> list[Path]:

@@ -8,7 +8,6 @@ seeds: foragers act and are recorded in sorted order, libraries commit in sorted
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -60,16 +59,17 @@ def make_env(
     layout: str | None = None,
     goal_mode: str = "independent",
 ):
-    """A foraging env: the corridor of rooms, or ``grid_foraging_v0`` on a map (string or path)."""
+    """A foraging env: the corridor of rooms, or ``grid_foraging_v0`` on ``layout`` (a layout
+    name, a map file or a map: :func:`mlmdp_marl.experiments.layouts.resolve_layout`)."""
     from envs import grid_foraging_v0, rooms_foraging_v0
+    from mlmdp_marl.experiments.layouts import resolve_layout
 
     if layout:
-        text = layout
-        if os.path.exists(layout):
-            with open(layout, encoding="utf-8") as handle:
-                text = handle.read()
         return grid_foraging_v0.parallel_env(
-            layout=text, n_agents=n_agents, max_cycles=max_cycles, goal_mode=goal_mode
+            layout=resolve_layout(layout),
+            n_agents=n_agents,
+            max_cycles=max_cycles,
+            goal_mode=goal_mode,
         )
     return rooms_foraging_v0.parallel_env(
         n_rooms=n_rooms,
@@ -244,7 +244,24 @@ def play_foragers(
 
     A forager listed in ``join_at`` stays put (action 0) and records nothing until that step;
     its goals and first-goal step count from then on (the newcomer experiment).
+
+    Raises:
+        ValueError: ``steps`` not an int >= 1 or above the env's ``max_cycles`` (the env
+            truncates every forager then: make it with ``max_cycles >= steps``; it is not
+            raised here), or a checkpoint outside ``1 .. steps``; before anything is run.
     """
+    if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be an int >= 1; got {steps!r}")
+    max_cycles = getattr(getattr(env, "unwrapped", env), "max_cycles", None)
+    if max_cycles is not None and steps > max_cycles:
+        raise ValueError(
+            f"steps must be at most the env's max_cycles ({max_cycles}), after which it "
+            f"truncates every forager; got {steps} (make the env with max_cycles >= steps)"
+        )
+    marks = [int(c) for c in checkpoints]
+    outside = [c for c in marks if not 0 < c <= steps]
+    if outside:
+        raise ValueError(f"checkpoints must lie in 1 .. steps ({steps}); got {sorted(outside)}")
     agents = sorted(foragers)
     join_at = {a: int((join_at or {}).get(a, 0)) for a in agents}
     n_states = env.unwrapped.layout.n_states
@@ -265,7 +282,7 @@ def play_foragers(
         after_step=mark,
         n_states=n_states,
     )
-    checkpoints = sorted(int(c) for c in checkpoints if 0 < int(c) <= record.steps)
+    checkpoints = sorted(c for c in marks if c <= record.steps)  # all, unless every agent ended
     goals_at = {
         a: np.searchsorted(record.goal_steps[a], checkpoints, side="right").tolist() for a in agents
     }

@@ -15,7 +15,17 @@ from typing import Any
 
 import numpy as np
 
-from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
+from mlmdp_marl.experiments.cli import (
+    UsageError,
+    draw_figures,
+    figure_formats,
+    int_at_least,
+    record_sweep,
+    resolve_runs,
+    single_run_note,
+    without_single_sem,
+    wrote,
+)
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, summarise
 
@@ -25,15 +35,46 @@ GENESIS = (4, 4, 4)
 MIXTURES = {"explore": (0.5, 0.5, 0.0), "hier": (0.5, 0.0, 0.5), "online": (1 / 3, 1 / 3, 1 / 3)}
 
 
+FORMS = ("mixture", "weights")
+CONDITIONS = ("passive", "explore", "hier", "online")
+MIN_STEPS = 10
+"""Rows are written every 10 steps, so a run has at least 10."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--steps", type=int, default=None, help="steps per run (1000)")
-    parser.add_argument("--states", type=int, default=200, help="corridor length (200)")
-    parser.add_argument("--forms", default="mixture,weights", help="hierarchy forms to run")
+    parser.add_argument(
+        "--steps",
+        type=int_at_least(MIN_STEPS),
+        default=None,
+        metavar="N",
+        help=f"steps per run (default 1000; 300 with --quick; at least {MIN_STEPS})",
+    )
+    parser.add_argument(
+        "--states", type=int_at_least(2), default=200, metavar="N", help="corridor length (200)"
+    )
+    parser.add_argument(
+        "--forms",
+        default="mixture,weights",
+        help="comma-separated hierarchy forms to run: mixture (the paper's Eq. 2), weights "
+        "(default: both)",
+    )
     parser.add_argument(
         "--conditions",
         default="passive,explore,hier,online",
-        help="comma-separated subset of passive, explore, hier, online",
+        help="comma-separated subset of passive, explore, hier, online (default: all)",
     )
+
+
+def _chosen(option: str, text: str, allowed: tuple[str, ...]) -> list[str]:
+    """The comma-separated names of ``text``, each one of ``allowed`` (UsageError otherwise)."""
+    chosen = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in chosen if name not in allowed]
+    if unknown or not chosen:
+        raise UsageError(
+            f"argument {option}: expected a comma-separated subset of {', '.join(allowed)}; got "
+            f"{text!r}"
+        )
+    return list(dict.fromkeys(chosen))
 
 
 def corridor_run(
@@ -113,27 +154,35 @@ def fig3_job(spec: RunSpec) -> list[dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=100, quick=3)
-    steps = args.steps or (300 if args.quick else 1000)
-    forms = [f.strip() for f in args.forms.split(",") if f.strip()]
+    steps = args.steps if args.steps is not None else (300 if args.quick else 1000)
+    if args.layout is not None:
+        raise UsageError(
+            "argument --layout: expected none (fig3 runs on the 1D corridor, of --states "
+            f"states); got --layout {args.layout}"
+        )
+    forms = _chosen("--forms", args.forms, FORMS)
+    chosen = _chosen("--conditions", args.conditions, CONDITIONS)
     conditions = {}
     for form in forms:
-        for condition in [c.strip() for c in args.conditions.split(",") if c.strip()]:
+        for condition in chosen:
             if condition == "passive" and form != forms[0]:
                 continue
             conditions[f"{condition}-{form}"] = {"condition": condition, "form": form}
     params = {"steps": steps, "n_states": args.states}
+    single_run_note(args, runs)
     specs = make_specs("fig3", conditions, spawn_seeds(args.seed, runs), params=params)
     rows, manifest = record_sweep(
         args, fig3_job, specs, config={"params": params, "conditions": conditions}
     )
-    paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
-    paths += _heatmaps(args, steps, forms)
+    paths = draw_figures(args, plot_results, rows, manifest)
+    if paths:
+        paths += _heatmaps(args, steps, forms)
     last = max(r["checkpoint"] for r in rows)
     final = [r for r in rows if r["checkpoint"] == last]
     table = summarise(final, by=["condition"], value="furthest", unit="seed")
     print(f"furthest state reached by step {last} (mean +- s.e.m.)")
-    print(format_table(table, ["condition", "n", "mean", "sem"]))
-    print(f"wrote {Path(args.out) / 'results.csv'}, " + ", ".join(str(p) for p in paths))
+    print(format_table(without_single_sem(table), ["condition", "n", "mean", "sem"]))
+    print(wrote(args.out, paths))
     return 0
 
 

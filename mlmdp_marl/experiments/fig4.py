@@ -27,7 +27,16 @@ import numpy as np
 
 from mlmdp_marl.agents import split_settings
 from mlmdp_marl.experiments.ablations import reveal_map, room_labels
-from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
+from mlmdp_marl.experiments.cli import (
+    UsageError,
+    draw_figures,
+    env_refused,
+    positive_int,
+    record_sweep,
+    resolve_runs,
+    single_run_note,
+    wrote,
+)
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
@@ -87,8 +96,20 @@ ABLATIONS: dict[str, dict[str, Any]] = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--steps", type=int, default=None, help="steps per run (50000)")
-    parser.add_argument("--rooms", type=int, default=20, help="rooms in the corridor (20)")
+    parser.add_argument(
+        "--steps",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="steps per run (default 50000; 2000 with --quick)",
+    )
+    parser.add_argument(
+        "--rooms",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="rooms in the corridor of 5 x 5 rooms (default 20; not with --layout)",
+    )
     parser.add_argument(
         "--conditions",
         default=",".join(CONDITIONS),
@@ -122,7 +143,7 @@ def fig4_job(spec: RunSpec) -> list[dict[str, Any]]:
     if p.get("map") == "known":
         for library in {id(lib): lib for lib in libraries.values() if lib is not None}.values():
             reveal_map(library, env.unwrapped.layout)
-    checkpoints = sorted({int(c) for c in np.linspace(0, p["steps"], 51)[1:]})
+    checkpoints = sorted({int(c) for c in np.linspace(0, p["steps"], 51)[1:]} - {0})
     result = play_foragers(
         env, foragers, libraries, seed=spec.seed, steps=p["steps"], checkpoints=checkpoints
     )
@@ -141,14 +162,28 @@ def fig4_job(spec: RunSpec) -> list[dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=20, quick=2)
-    steps = args.steps or (2000 if args.quick else 50_000)
+    steps = args.steps if args.steps is not None else (2000 if args.quick else 50_000)
     chosen = [c.strip() for c in args.conditions.split(",") if c.strip()]
     every = {**CONDITIONS, **ABLATIONS}
-    unknown = sorted(set(chosen) - set(every))
-    if unknown:
-        raise SystemExit(f"unknown conditions {unknown}; choose from {list(every)}")
-    conditions = {name: every[name] for name in chosen}
-    params = {"steps": steps, "n_rooms": args.rooms, "layout": args.layout}
+    unknown = [name for name in chosen if name not in every]
+    if unknown or not chosen:
+        raise UsageError(
+            "argument --conditions: expected a comma-separated subset of "
+            f"{', '.join(every)}; got {args.conditions!r}"
+        )
+    if args.layout is not None and args.rooms is not None:
+        raise UsageError(
+            "argument --rooms: expected no --rooms with --layout (the layout has its own "
+            f"rooms); got --rooms {args.rooms} --layout {args.layout}"
+        )
+    n_rooms = 20 if args.rooms is None else args.rooms
+    try:  # the env refuses what it cannot be made with, here rather than in every worker
+        make_env(n_agents=1, max_cycles=steps, n_rooms=n_rooms, layout=args.layout)
+    except (TypeError, ValueError) as error:
+        raise UsageError(env_refused(args, error)) from None
+    conditions = {name: every[name] for name in dict.fromkeys(chosen)}
+    single = single_run_note(args, runs)
+    params = {"steps": steps, "n_rooms": n_rooms, "layout": args.layout}
     specs = make_specs("fig4", conditions, spawn_seeds(args.seed, runs), params=params)
     resolved = {  # every setting, so that the manifest outlives a change of defaults
         name: {
@@ -164,15 +199,15 @@ def run(args: argparse.Namespace) -> int:
         specs,
         config={"params": params, "conditions": conditions, "resolved_configs": resolved},
     )
-    paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
-    print(summary_table(rows))
-    print(f"wrote {Path(args.out) / 'results.csv'}, " + ", ".join(str(p) for p in paths))
+    paths = draw_figures(args, plot_results, rows, manifest)
+    print(summary_table(rows, paired=not single))
+    print(wrote(args.out, paths))
     return 0
 
 
-def summary_table(rows: list[dict]) -> str:
-    """Goals at the last checkpoint per condition, as a fraction of the sweeper, and paired
-    tests of hier-weights against every other condition."""
+def summary_table(rows: list[dict], *, paired: bool = True) -> str:
+    """Goals at the last checkpoint per condition, as a fraction of the sweeper, and (with
+    ``paired``) paired tests of hier-weights against every other condition."""
     last = max(r["checkpoint"] for r in rows)
     final = [r for r in rows if r["checkpoint"] == last]
     summary = summarise(final, by=["condition"], value="goals", unit="seed")
@@ -182,7 +217,7 @@ def summary_table(rows: list[dict]) -> str:
         row = {
             "condition": s["condition"],
             "n": s["n"],
-            "goals": f"{s['mean']:.1f} +- {s['sem']:.1f}",
+            "goals": f"{s['mean']:.1f} +- {s['sem']:.1f}" if s["n"] >= 2 else f"{s['mean']:.1f}",
         }
         row["of_sweeper"] = f"{s['mean'] / sweeper:.3f}" if sweeper else "-"
         table.append(row)
@@ -192,7 +227,7 @@ def summary_table(rows: list[dict]) -> str:
     ]
     names = {s["condition"] for s in summary}
     tests = []
-    if "hier-weights" in names:
+    if "hier-weights" in names and paired:
         for other in sorted(names - {"hier-weights", "sweeper"}):
             try:
                 c = paired_comparison(

@@ -17,7 +17,17 @@ from typing import Any
 import numpy as np
 
 from mlmdp_marl.agents import ForagerConfig, split_settings
-from mlmdp_marl.experiments.cli import figure_formats, record_sweep, resolve_runs
+from mlmdp_marl.experiments.cli import (
+    UsageError,
+    draw_figures,
+    env_refused,
+    note,
+    positive_int,
+    record_sweep,
+    resolve_runs,
+    single_run_note,
+    wrote,
+)
 from mlmdp_marl.experiments.episodes import (
     AGENT_KINDS,
     library_config,
@@ -32,40 +42,85 @@ from mlmdp_marl.online import BIRTH_SCOPES, OnlineConfig
 __all__ = ["add_arguments", "forage_job", "plot_results", "run"]
 
 
+NEWCOMER_WINDOW = 5000
+"""Steps over which a newcomer's goals are counted (``--newcomer``)."""
+
+KIND_HELP = (
+    "the LMDP foragers' condition (default online): passive (the passive dynamics: a random "
+    "walk), explore (seeks states it has visited least: novelty on the base layer), hier (follows "
+    "the hierarchy's instruction, no novelty), online (novelty and the hierarchy together)"
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--agents", type=int, default=4, help="foragers K (default 4)")
-    parser.add_argument("--steps", type=int, default=None, help="steps per run (default 5000)")
-    parser.add_argument("--rooms", type=int, default=20, help="rooms in the corridor (20)")
     parser.add_argument(
-        "--kind",
-        default="online",
-        choices=AGENT_KINDS[:4],
-        help="LMDP forager condition (default online)",
+        "--agents", type=positive_int, default=4, metavar="K", help="foragers K (default 4)"
     )
+    parser.add_argument(
+        "--steps",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="steps per run (default 5000; 1000 with --quick; with --newcomer at least "
+        f"STEP + {NEWCOMER_WINDOW})",
+    )
+    parser.add_argument(
+        "--rooms",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="rooms in the corridor of 5 x 5 rooms (default 20; not with --layout)",
+    )
+    parser.add_argument("--kind", default="online", choices=AGENT_KINDS[:4], help=KIND_HELP)
     parser.add_argument(
         "--library",
-        default="both",
+        default=None,
         choices=("both", "shared", "independent", "map"),
-        help="both (shared and independent, paired), one of them, or map: a library per "
-        "forager whose map is learned from everyone, its subtasks from its own first visits",
+        help="both (shared and independent, paired; the default), one of them, or map: a "
+        "library per forager whose map is learned from everyone, its subtasks from its own "
+        "first visits",
     )
-    parser.add_argument("--goal-mode", default="independent", choices=("independent", "shared"))
-    parser.add_argument("--count-scope", default="agent", choices=("agent", "shared"))
-    parser.add_argument("--hierarchy", default="weights", choices=("weights", "mixture", "none"))
+    parser.add_argument(
+        "--goal-mode",
+        default="independent",
+        choices=("independent", "shared"),
+        help="independent: each forager has its own goal room, seen only by it (the default); "
+        "shared: one goal for all, paid to every forager on a rewarded cell, then redrawn",
+    )
+    parser.add_argument(
+        "--count-scope",
+        default="agent",
+        choices=("agent", "shared"),
+        help="the visit counts a forager's novelty reads: its own (agent, the default) or its "
+        "library's, summed over the foragers that share it (shared)",
+    )
+    parser.add_argument(
+        "--hierarchy",
+        default="weights",
+        choices=("weights", "mixture", "none"),
+        help="how the higher layers steer a forager: weights (their desirability weights the "
+        "base layer's tasks; the default), mixture (the paper's Eq. 2: a third, hierarchical "
+        "component of the behaviour mixture) or none (the base layer alone)",
+    )
     parser.add_argument(
         "--birth-scope",
         default="library",
         choices=BIRTH_SCOPES,
-        help="whose k^0 discoveries make and seed a subtask (OnlineConfig.birth_scope; library)",
+        help="whose discoveries make a new subtask, every k^0 of them (default library): "
+        "library (states new to the library, whoever found them), creator (as library, seeded "
+        "on its creator's last k^0 discoveries), creator_block (as library, seeded on the "
+        "creator's share of the block), forager (each forager's own k^0 discoveries), visits "
+        "(each forager's own first visits, known to the library or not)",
     )
     parser.add_argument("--no-sweeper", action="store_true", help="skip the sweeper reference")
     parser.add_argument(
         "--newcomer",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="STEP",
-        help="the last forager joins at STEP: its goals in the next 5000 steps "
-        "with the matured shared library against a fresh library of its own",
+        help="the last forager joins after step STEP (>= 1): its goals in the next "
+        f"{NEWCOMER_WINDOW} steps with the matured shared library against a fresh library of "
+        "its own (the runs last STEP + 5000 steps unless --steps says more)",
     )
 
 
@@ -92,7 +147,8 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
     )
     newcomer = p.get("newcomer_at")
     join_at = {sorted(foragers)[-1]: newcomer} if newcomer else None
-    marks = _checkpoints(p["steps"]) + ([newcomer + 1000, newcomer + 5000] if newcomer else [])
+    window = [newcomer + 1000, newcomer + NEWCOMER_WINDOW] if newcomer else []
+    marks = [m for m in _checkpoints(p["steps"]) + window if m <= p["steps"]]
     result = play_foragers(
         env,
         foragers,
@@ -128,7 +184,30 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
 
 def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=4, quick=2)
-    steps = args.steps or (1000 if args.quick else 5000)
+    steps = args.steps if args.steps is not None else (1000 if args.quick else 5000)
+    library = args.library or "both"
+    if args.layout is not None and args.rooms is not None:
+        raise UsageError(
+            "argument --rooms: expected no --rooms with --layout (the layout has its own "
+            f"rooms); got --rooms {args.rooms} --layout {args.layout}"
+        )
+    n_rooms = 20 if args.rooms is None else args.rooms
+    if args.newcomer is not None:
+        needed = args.newcomer + NEWCOMER_WINDOW
+        if args.library not in (None, "both"):
+            raise UsageError(
+                "argument --library: expected both with --newcomer (it compares the shared "
+                "library with a fresh one of the newcomer's own); got --library "
+                f"{args.library}"
+            )
+        if args.steps is not None and args.steps < needed:
+            raise UsageError(
+                f"argument --steps: with --newcomer {args.newcomer} expected at least {needed} "
+                f"(the join step + the newcomer's {NEWCOMER_WINDOW} steps); got {args.steps}"
+            )
+        if steps < needed:
+            note(args, f"--newcomer {args.newcomer}: the runs last {needed} steps")
+            steps = needed
     config, behaviour = split_settings(
         {
             "count_scope": args.count_scope,
@@ -137,36 +216,46 @@ def run(args: argparse.Namespace) -> int:
         }
     )
     try:  # record the scope the libraries grow with ("visits" for --library map)
-        config = library_config(config, args.library, args.kind)
-    except ValueError as error:
-        raise SystemExit(f"forage: {error}") from error
+        config = library_config(config, library, args.kind)
+    except ValueError:
+        raise UsageError(
+            "argument --birth-scope: expected birth_scope 'visits' (or the default 'library') "
+            "with --library map, where each forager's subtasks grow from its own first visits; "
+            f"got {args.birth_scope!r}"
+        ) from None
+    try:  # the env refuses what it cannot be made with, here rather than in every worker
+        make_env(
+            n_agents=args.agents,
+            max_cycles=steps,
+            n_rooms=n_rooms,
+            layout=args.layout,
+            goal_mode=args.goal_mode,
+        )
+    except (TypeError, ValueError) as error:
+        raise UsageError(env_refused(args, error)) from None
     params = {
         "n_agents": args.agents,
         "steps": steps,
-        "n_rooms": args.rooms,
+        "n_rooms": n_rooms,
         "layout": args.layout,
         "goal_mode": args.goal_mode,
         "kind": args.kind,
         "config": config.to_dict(),
         "forager_config": behaviour.to_dict(),
     }
-    modes = ("shared", "independent") if args.library == "both" else (args.library,)
-    if args.newcomer:
+    modes = ("shared", "independent") if library == "both" else (library,)
+    if args.newcomer is not None:
         params["newcomer_at"] = args.newcomer
-        steps = max(steps, args.newcomer + 5000)
-        params["steps"] = steps
         modes = ("shared", "newcomer-fresh")
     conditions = {f"{args.kind}-{mode}": {"library": mode} for mode in modes}
     if not args.no_sweeper:
         conditions["sweeper"] = {"kind": "sweeper", "library": "independent"}
+    single = single_run_note(args, runs)
     specs = make_specs("forage", conditions, spawn_seeds(args.seed, runs), params=params)
     rows, manifest = record_sweep(args, forage_job, specs, config=params)
-    paths = plot_results(rows, manifest, args.out, formats=figure_formats(args))
-    _print_summary(rows, args.kind, modes, steps)
-    print(
-        f"wrote {Path(args.out) / 'results.csv'}, {Path(args.out) / 'manifest.json'}, "
-        + ", ".join(str(path) for path in paths)
-    )
+    paths = draw_figures(args, plot_results, rows, manifest)
+    _print_summary(rows, args.kind, modes, steps, paired=not single)
+    print(wrote(args.out, paths))
     return 0
 
 
@@ -179,7 +268,7 @@ def _final_rows(rows: list[dict]) -> list[dict]:
     return [row for row in rows if row["checkpoint"] == last]
 
 
-def _print_summary(rows: list[dict], kind: str, modes, steps: int) -> None:
+def _print_summary(rows: list[dict], kind: str, modes, steps: int, *, paired: bool = True) -> None:
     final = _final_rows(rows)
     sweeper = [r["goals"] for r in final if r["condition"] == "sweeper"]
     sweeper_mean = float(np.mean(sweeper)) if sweeper else None
@@ -192,18 +281,20 @@ def _print_summary(rows: list[dict], kind: str, modes, steps: int) -> None:
         for column in SUMMARY_COLUMNS:
             summary = summarise(chosen, by=["condition"], value=column, unit="seed")
             digits = 2 if column == "borrowed_share" else 1
-            row[column] = (
-                f"{summary[0]['mean']:.{digits}f} +- {summary[0]['sem']:.{digits}f}"
-                if summary
-                else "-"
-            )
+            if not summary:
+                row[column] = "-"
+            elif summary[0]["n"] < 2:  # one run: no s.e.m. (a note says so)
+                row[column] = f"{summary[0]['mean']:.{digits}f}"
+            else:
+                row[column] = f"{summary[0]['mean']:.{digits}f} +- {summary[0]['sem']:.{digits}f}"
         if sweeper_mean:
             row["of_sweeper"] = f"{np.mean([r['goals'] for r in chosen]) / sweeper_mean:.2f}"
         table.append(row)
-    print(f"forage: goals per forager in {steps} steps (mean +- s.e.m. over seeds)")
+    spread = "mean +- s.e.m. over seeds" if paired else "mean over the foragers of one run"
+    print(f"forage: goals per forager in {steps} steps ({spread})")
     columns = ["condition", *SUMMARY_COLUMNS]
     print(format_table(table, columns + (["of_sweeper"] if sweeper_mean else [])))
-    if len(modes) == 2:
+    if len(modes) == 2 and paired:
         per_seed = [dict(r, goals=r["goals"]) for r in final if r["condition"] != "sweeper"]
         if modes[1] == "newcomer-fresh":
             joined = max(r["joined_at"] for r in rows)
@@ -212,9 +303,9 @@ def _print_summary(rows: list[dict], kind: str, modes, steps: int) -> None:
                 for r in rows
                 if r["joined_at"] == joined
                 and r["joined_at"] > 0
-                and r["checkpoint"] == joined + 5000
+                and r["checkpoint"] == joined + NEWCOMER_WINDOW
             ]
-            print(f"newcomer (joined at step {joined}): goals in its first 5000 steps")
+            print(f"newcomer (joined at step {joined}): goals in its first {NEWCOMER_WINDOW} steps")
         comparison = paired_comparison(
             per_seed, value="goals", baseline=f"{kind}-{modes[1]}", treatment=f"{kind}-shared"
         )

@@ -8,9 +8,11 @@ A results directory holds exactly these two files (and any figures drawn from th
     ``None`` are written as an empty field (and an empty string reads back as ``None``).
 ``manifest.json``
     What produced the rows: ``experiment``, ``config``, the command line, start and finish
-    timestamps (UTC, ISO 8601) and wall time, Python and platform, package versions, git revision,
-    plus ``columns`` (name and type of each CSV column, so :func:`read_results` gives back ints,
-    floats, bools and strs as written) and ``n_rows``.
+    timestamps (UTC, ISO 8601) and wall time, Python and platform, package versions, the code
+    (``source``: mlmdp-marl's version, how it is installed, a digest of its files, and the git
+    revision it was built from where that is known; also ``git_revision``), plus ``columns``
+    (name and type of each CSV column, so :func:`read_results` gives back ints, floats, bools
+    and strs as written) and ``n_rows``.
 
 Both files are written atomically (a temporary file in the same folder, flushed, fsynced and
 renamed over the target), the manifest last, so a directory with a manifest has complete results.
@@ -44,6 +46,7 @@ __all__ = [
     "SCHEMA",
     "environment_info",
     "make_manifest",
+    "source_info",
     "read_results",
     "to_json_value",
     "write_results",
@@ -202,19 +205,168 @@ def make_manifest(
 
 
 def environment_info() -> dict[str, Any]:
-    """Python, platform, package versions (None if absent), git revision (None outside git)."""
+    """Python, platform, package versions (None if absent) and where the code came from.
+
+    ``git_revision`` is the commit the running code is, where that is known: the checkout
+    holding it (an editable install or a source tree, ``git_dirty`` then says whether it has
+    uncommitted changes), else the commit pip recorded for an install from a git URL, else
+    the commit of the folder it was installed from (``pip install .``) if that folder is still
+    a git checkout whose files at that commit are the installed ones. Otherwise it is None.
+    ``source`` says which (:func:`source_info`).
+    """
     packages = {name: _version(name, module) for name, module in _PACKAGES.items()}
     for name in _OPTIONAL_PACKAGES:
         packages[name] = _distribution_version(name)
     revision, dirty = _git_state()
+    source = source_info(checkout=(revision, dirty))
     return {
         "python": platform.python_version(),
         "implementation": platform.python_implementation(),
         "platform": platform.platform(),
         "packages": packages,
-        "git_revision": revision,
-        "git_dirty": dirty,
+        "git_revision": source["revision"],
+        "git_dirty": source["dirty"],
+        "source": source,
     }
+
+
+_OUR_PACKAGES = ("mlmdp_marl", "envs", "shared_library")
+"""The top-level packages of the mlmdp-marl distribution."""
+
+
+def source_info(*, checkout: tuple[str | None, bool | None] | None = None) -> dict[str, Any]:
+    """Where the running mlmdp-marl comes from.
+
+    Returns:
+        dict with ``version`` (the installed distribution's, else ``mlmdp_marl.__version__``),
+        ``install`` ("editable", "directory", "vcs" or "archive" from PEP 610's
+        ``direct_url.json``; "unknown" without one, as after an install from an index; None:
+        not installed), ``url`` (what it was installed from, if pip
+        recorded it), ``files_sha256`` (a digest of the packages' ``.py`` files as imported:
+        the code, whatever the install), ``revision`` and ``dirty`` (see
+        :func:`environment_info`) and ``revision_from`` ("checkout", "vcs install", "install
+        folder" or None).
+    """
+    import mlmdp_marl
+
+    revision, dirty = _git_state() if checkout is None else checkout
+    install, url, vcs_commit = _direct_url()
+    files = _package_files()
+    info: dict[str, Any] = {
+        "version": _distribution_version("mlmdp-marl") or getattr(mlmdp_marl, "__version__", None),
+        "install": install,
+        "url": url,
+        "files_sha256": _files_digest(files),
+        "revision": revision,
+        "dirty": dirty,
+        "revision_from": "checkout" if revision else None,
+    }
+    if revision is None and vcs_commit:
+        info.update(revision=vcs_commit, dirty=None, revision_from="vcs install")
+    elif revision is None and install == "directory" and url and url.startswith("file://"):
+        folder = _file_url_path(url)
+        commit = _matching_commit(folder, files) if folder is not None else None
+        if commit is not None:
+            info.update(revision=commit, dirty=False, revision_from="install folder")
+    return info
+
+
+def _direct_url() -> tuple[str | None, str | None, str | None]:
+    """(install kind, url, vcs commit) of mlmdp-marl from its ``direct_url.json`` (PEP 610)."""
+    try:
+        distribution = importlib.metadata.distribution("mlmdp-marl")
+    except importlib.metadata.PackageNotFoundError:
+        return None, None, None
+    try:
+        text = distribution.read_text("direct_url.json")
+        record = json.loads(text) if text else None
+    except (OSError, ValueError):
+        record = None
+    if not isinstance(record, dict):  # from an index, or by a tool that records nothing
+        return "unknown", None, None
+    url = record.get("url")
+    if isinstance(record.get("vcs_info"), dict):
+        return "vcs", url, record["vcs_info"].get("commit_id")
+    if isinstance(record.get("dir_info"), dict):
+        editable = bool(record["dir_info"].get("editable", False))
+        return ("editable" if editable else "directory"), url, None
+    return "archive", url, None
+
+
+def _package_files() -> dict[str, Path]:
+    """Relative path (``mlmdp_marl/lmdp.py``, ...) -> file, of our packages' ``.py`` files."""
+    files = {}
+    for name in _OUR_PACKAGES:
+        try:
+            module = importlib.import_module(name)
+        except ImportError:
+            continue
+        for folder in getattr(module, "__path__", []):
+            root = Path(folder)
+            for path in sorted(root.rglob("*.py")):
+                files[f"{name}/{path.relative_to(root).as_posix()}"] = path
+    return files
+
+
+def _files_digest(files: Mapping[str, Path]) -> str | None:
+    import hashlib
+
+    if not files:
+        return None
+    digest = hashlib.sha256()
+    for name in sorted(files):
+        try:
+            data = files[name].read_bytes()
+        except OSError:
+            return None
+        digest.update(f"{name}\0{len(data)}\0".encode())
+        digest.update(data)
+    return digest.hexdigest()
+
+
+def _file_url_path(url: str) -> Path | None:
+    from urllib.parse import unquote, urlparse
+
+    parsed = urlparse(url)
+    if parsed.scheme != "file" or parsed.netloc not in ("", "localhost"):
+        return None
+    return Path(unquote(parsed.path))
+
+
+def _matching_commit(folder: Path, files: Mapping[str, Path]) -> str | None:
+    """The HEAD of the git checkout ``folder`` if its ``.py`` files of our packages at HEAD are
+    exactly ``files`` (same paths, same contents), else None."""
+    import hashlib
+
+    if not files or not folder.is_dir():
+        return None
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(folder), "rev-parse", "HEAD"],
+            capture_output=True, text=True, timeout=10, check=True,
+        ).stdout.strip()  # fmt: skip
+        listing = subprocess.run(
+            ["git", "-C", str(folder), "ls-tree", "-r", head, "--", *_OUR_PACKAGES],
+            capture_output=True, text=True, timeout=10, check=True,
+        ).stdout  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    committed = {}
+    for line in listing.splitlines():
+        meta, _, name = line.partition("\t")
+        if name.endswith(".py"):
+            committed[name] = meta.split()[2]
+    if set(committed) != set(files):
+        return None
+    for name, path in files.items():
+        try:
+            data = path.read_bytes()
+        except OSError:
+            return None
+        blob = hashlib.sha1(b"blob %d\0" % len(data) + data).hexdigest()
+        if blob != committed[name]:
+            return None
+    return head or None
 
 
 def to_json_value(value: Any) -> Any:
