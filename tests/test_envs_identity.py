@@ -1,6 +1,6 @@
 """A top-level ``envs`` that is not ours (the PyPI package of that name) is a clear ImportError.
 
-Each case runs a fresh interpreter with a fake ``envs`` first on ``PYTHONPATH``: the foreign
+Each case runs a fresh interpreter in which the only ``envs`` is a fake one: the foreign
 package alone (it shadows ours), the foreign ``__init__`` over our submodules (it overwrote
 ours), and our submodules without any ``__init__`` (what uninstalling the foreign package
 leaves). The core ``mlmdp_marl`` never imports ``envs`` and is not affected.
@@ -22,12 +22,27 @@ FIX = "pip uninstall envs, then reinstall mlmdp-marl"
 OURS = Path(envs.__file__).parent
 
 
+# Run first in the child: the top-level "envs" is found only in the fake's folder, as if it
+# were the only one installed. (A folder without __init__.py first on PYTHONPATH would not do:
+# a namespace portion never shadows a regular package installed further down the path.)
+ONLY_THE_FAKE = """
+import importlib.machinery, sys
+class _OnlyTheFake:
+    def find_spec(self, name, path=None, target=None):
+        if name == "envs":
+            return importlib.machinery.PathFinder.find_spec(name, [{folder!r}])
+        return None
+sys.meta_path.insert(0, _OnlyTheFake())
+"""
+
+
 def run(code: str, path: Path | None) -> subprocess.CompletedProcess[str]:
     environment = dict(os.environ)
     if path is not None:
         environment["PYTHONPATH"] = os.pathsep.join(
             [str(path), *filter(None, [environment.get("PYTHONPATH")])]
         )
+        code = ONLY_THE_FAKE.format(folder=str(path)) + code
     return subprocess.run(
         [sys.executable, "-c", code],
         capture_output=True,
