@@ -797,8 +797,8 @@ def optimal_policy(lmdp: LMDP, log_desirability: np.ndarray) -> sp.csr_array:
 
     Returns:
         CSR array of shape (n_states, n_states). Row s of an interior state is a*(.|s), with
-        support inside that of p(.|s); where no desirable state is reachable (``G[z](s) = 0``) the row
-        falls back to p(.|s). Boundary rows are self-loops (absorbing).
+        support inside that of p(.|s); where no desirable state is reachable
+        (``G[z](s) = 0``) the row falls back to p(.|s). Boundary rows are self-loops (absorbing).
     """
     log_z = np.asarray(log_desirability, dtype=np.float64)
     if log_z.shape != (lmdp.n_states,):

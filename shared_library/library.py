@@ -1,6 +1,6 @@
 """SharedTaskLibrary: the one online hierarchy that many foragers read and grow.
 
-Data flow of one step (ARCHITECTURE section 2)::
+Data flow of one step (docs/algorithm.md, section 7)::
 
     view = library.view()                        # read-only snapshot for this step
     actions = {a: agents[a].act(obs[a], view)}
@@ -94,6 +94,8 @@ class SharedTaskLibrary:
         self._rooms: np.ndarray | None = rooms
         self._passive = P
         self._moves = moves.astype(np.int64)
+        # per state, the states its actions reach: what a recorded transition may do
+        self._reachable = tuple(frozenset(row) for row in self._moves.tolist())
         self.config = config
         self.n_states = n
         self._neighbours = neighbours
@@ -248,7 +250,14 @@ class SharedTaskLibrary:
 
     # ----------------------------------------------------------------- writes
     def record(self, agent: str, experience: Experience | None) -> None:
-        """Queue one forager's experience for the next :meth:`commit` (changes nothing yet)."""
+        """Queue one forager's experience for the next :meth:`commit` (changes nothing yet).
+
+        Raises:
+            ValueError: an unknown forager, a state that is not an index, a reward that is not
+                finite, or a transition no action makes (``state_next`` not in the move table's
+                row of ``state``).
+            TypeError: ``experience`` not an Experience (None is ignored).
+        """
         if agent not in self._agents:
             raise ValueError(f"unknown forager {agent!r}; known: {list(self._agents)}")
         if experience is None:
@@ -261,8 +270,8 @@ class SharedTaskLibrary:
                 and type(state_next) is int
                 and type(reward) is float
                 and 0 <= state < n
-                and 0 <= state_next < n
                 and _isfinite(reward)
+                and state_next in self._reachable[state]  # a move's target: a state in [0, n)
             ):
                 queue = self._pending.get(agent)
                 if queue is None:
@@ -285,6 +294,12 @@ class SharedTaskLibrary:
                 )
         if not np.isfinite(experience.reward):
             raise ValueError(f"experience.reward must be finite; got {experience.reward!r}")
+        state, state_next = int(experience.state), int(experience.state_next)
+        if state_next not in self._reachable[state]:
+            raise ValueError(
+                f"experience.state_next must be a state an action reaches from state {state} "
+                f"(one of {sorted(self._reachable[state])}); got {state_next} from {agent!r}"
+            )
         # queued as plain ints and a float, as the fast path's records are (commit unpacks them)
         record = Experience(
             int(experience.state), int(experience.state_next), float(experience.reward)

@@ -45,9 +45,11 @@ def _two_explorers(config: OnlineConfig):
     library = SharedTaskLibrary(passive, moves, config, agents=["a", "b"])
     n = passive.shape[0]
     left, right = list(range(0, 12)), list(range(n - 12, n))
-    for k in range(11):
-        library.record("a", Experience(left[k], left[k + 1], 0.0))
-        library.record("b", Experience(right[k], right[k + 1], 0.0))
+    for k in range(11):  # stays (a transition every state can make), two at the first step
+        for state in left[: k + 2] if k == 0 else left[k + 1 : k + 2]:
+            library.record("a", Experience(state, state, 0.0))
+        for state in right[: k + 2] if k == 0 else right[k + 1 : k + 2]:
+            library.record("b", Experience(state, state, 0.0))
         library.commit()
     return library, left, right
 

@@ -445,11 +445,6 @@ def test_the_same_checks_apply_to_a_schema_2_file_loaded_with_its_tables(tmp_pat
 
 
 # ----------------------------------------------------------------------------- records
-@pytest.mark.xfail(
-    strict=True,
-    reason="SharedTaskLibrary.record's move check waits until the tests that record transitions "
-    "no action makes (consecutive state indices) walk real moves; remove this mark with it",
-)
 def test_record_refuses_a_transition_no_action_makes_before_any_change():
     from library_fixtures import corridor_env
 

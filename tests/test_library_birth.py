@@ -82,8 +82,8 @@ def test_a_new_rule_is_one_class_and_one_registry_entry(monkeypatch):
     monkeypatch.setitem(BIRTH_RULES, "library", EverySecond)
     passive, moves, _ = env_tables(rooms_env(n_agents=1))
     library = SharedTaskLibrary(passive, moves, OnlineConfig(), agents=["a"])
-    for state in range(9):
-        library.record("a", Experience(state, state + 1, 0.0))
+    for state in range(10):  # stays: the states in order, each a transition it can make
+        library.record("a", Experience(state, state, 0.0))
         library.commit()
     assert library.n_subtasks(0) == 5  # ten states seen, one subtask per two
 

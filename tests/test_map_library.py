@@ -74,8 +74,10 @@ def test_visits_is_the_library_rule_with_held_back_rebuilds_and_a_buffer(growth,
 
 
 def _walk(library, agent, states):
-    for a, b in zip(states[:-1], states[1:], strict=True):
-        library.record(agent, Experience(a, b, 0.0))
+    """Show ``agent`` the ``states`` in order, one per step, as stays (a transition every state
+    can make, so the order need not be a path of the map)."""
+    for state in states:
+        library.record(agent, Experience(state, state, 0.0))
         library.commit()
 
 
@@ -102,8 +104,8 @@ def test_map_only_records_teach_states_and_nothing_else():
     assert library.subtask_creators(0) == ("a", "a", "a")
     assert library._birth.birth_states == [path[0:4], path[4:8], path[8:12]]
     assert all(users == frozenset({"a"}) for users in library.subtask_users())
-    assert library.view().shared_counts.sum() == 11  # a's 11 visits only
-    assert list(library._buffer) == path[1:]
+    assert library.view().shared_counts.sum() == 12  # a's 12 visits (stays) only
+    assert list(library._buffer) == path
     states = np.asarray(library.view().layers[0].states)
     D = library.view().factors[0].subtask_factor
     assert D.shape[1] == 3  # the factors grew although no state was new to the library

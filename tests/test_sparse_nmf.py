@@ -210,8 +210,8 @@ def test_the_library_holds_no_states_squared_array_at_3000_states() -> None:
     config = OnlineConfig(nmf_iterations=2)
     library = SharedTaskLibrary(passive, moves, config, agents=agents)
     order = bfs_order(passive, int(env.unwrapped.layout.start_states[0]))[:3000]
-    for previous, state in zip(order[:-1], order[1:], strict=True):
-        library.record(agents[0], Experience(previous, state, 0.0))
+    for state in order:  # stays: the states in order, each a transition it can make
+        library.record(agents[0], Experience(state, state, 0.0))
     library.commit()  # the base layer on 3,000 states
     version, waited = library.version, 0
     while library.version == version:  # the first NMF refresh

@@ -32,13 +32,7 @@ THIS_FILE = "tests/test_standalone.py"
 
 # Files whose owners have not cleaned them yet. TEMPORARY: empty this set once they are fixed
 # (each entry is reported by the test below when it no longer has a hit, so none lingers).
-TEMPORARY_ALLOWED_FILES = frozenset(
-    {
-        "mlmdp_marl/experiments/ablations.py",
-        "mlmdp_marl/experiments/runner.py",
-        "shared_library/library.py",
-    }
-)
+TEMPORARY_ALLOWED_FILES = frozenset({})
 
 # (path, exact text of the line) pairs that match a pattern and are legitimate; none so far.
 ALLOWED_LINES: frozenset[tuple[str, str]] = frozenset()

@@ -5,9 +5,9 @@ cartographer forager records every state of the layout into the library, in brea
 from the start, ``k^0`` states (one subtask genesis) at a time, and after each batch the library
 is committed until it has rebuilt its model and refined its factors once. Revealing the map in
 one batch would not do: subtasks born at the same instant start from identical factor columns
-(F.3's growth rule), and the multiplicative updates keep identical columns identical, so the
-hierarchy would stay degenerate. The forager's own visit counts stay empty (the cartographer's
-counts are its own under ``count_scope="agent"``).
+(the growth rule of docs/algorithm.md, section 6.3), and the multiplicative updates keep
+identical columns identical, so the hierarchy would stay degenerate. The forager's own visit
+counts stay empty (the cartographer's counts are its own under ``count_scope="agent"``).
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ Reproducibility. A job must build every random generator it uses from ``spec.see
 backend. The runner helps: each call runs with BLAS/OpenMP limited to one thread (through
 ``threadpoolctl``, a scikit-learn dependency, and the ``*_NUM_THREADS`` variables), because the
 thread count of a BLAS reduction can change its rounding. Seeds come from
-:func:`spawn_seeds`, i.e. from ``np.random.SeedSequence(root_seed).spawn(n)`` (ARCHITECTURE 5).
+:func:`spawn_seeds`, i.e. from ``np.random.SeedSequence(root_seed).spawn(n)``.
 
 Why ``ProcessPoolExecutor`` and not joblib: it is the standard library (no dependency for the
 default backend), takes a worker ``initializer`` for thread pinning, an explicit start method, and
