@@ -104,3 +104,16 @@ def test_our_envs_carries_the_marker_and_the_experiment_layer_accepts_it():
     result = run(CORE_THEN_EXPERIMENTS + "print('experiments imported')", None)
     assert result.returncode == 0, result.stderr
     assert result.stdout.split("\n")[:2] == ["core imports envs: False", "experiments imported"]
+
+
+@pytest.mark.parametrize("foreign_init", [True, False], ids=["overwritten", "init removed"])
+def test_the_command_says_so_in_one_line_and_exits_2(tmp_path, foreign_init):
+    path = fake_envs(tmp_path, ours=True, foreign_init=foreign_init)
+    result = run(
+        "import sys\nfrom mlmdp_marl.console import main\nsys.exit(main(['--help']))", path
+    )
+    assert result.returncode == 2
+    assert result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mlmdp-marl: error: the top-level package")
+    assert FIX in lines[0]
