@@ -1,8 +1,5 @@
-"""``python -m mlmdp_marl``: the same command line as ``mlmdp-marl``."""
+"""``python -m mlmdp_marl``: the ``mlmdp-marl`` command (:mod:`mlmdp_marl.console`)."""
 
-from __future__ import annotations
+from mlmdp_marl.console import main
 
-from mlmdp_marl.experiments.cli import main
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+raise SystemExit(main())
