@@ -51,6 +51,9 @@ __all__ = [
 BIRTH_SCOPES = ("library", "creator", "creator_block", "forager", "visits")
 """The values of ``OnlineConfig.birth_scope``."""
 
+SUBTASK_PARTITIONS = ("none", "voronoi", "medoids")
+"""The values of ``OnlineConfig.subtask_partition`` (:mod:`shared_library.partition`)."""
+
 _FLOOR = 1e-300
 _BLOCK_ENTRIES = 1 << 21  # float64 entries of one temporary block (16 MiB) in the sparse NMF
 _ROW_BLOCK = 64  # most rows of one block of the sampled product D W
@@ -122,6 +125,18 @@ class OnlineConfig:
             map-only members, ``SharedTaskLibrary.join(agent, map_only=True)``, a forager
             grows its own hierarchy on a map learned from everyone). With one forager (and no
             map-only member) all five are the same, bit for bit.
+        subtask_partition: how the factors of the layers with subtasks are seeded: "none"
+            (the birth rule's birth blocks at layer 0, birth blocks of k^l consecutive rows
+            above) or "voronoi" (a partition of the layer's known graph into as many connected
+            cells as it has subtasks: farthest-point seeds, breadth-first Voronoi cells; the
+            factors are re-seeded on the cells whenever the partition changes and refined by
+            the KL updates from there; :mod:`shared_library.partition`). With "voronoi" the
+            subtasks are a function of the known map and their number, not of who found which
+            state first; the birth rule still says when a subtask is born. "medoids": the same,
+            with the seeds then moved to their cells' medoids (graph k-medoids iterations) so
+            the cells follow doors better.
+        partition_floor: with a ``subtask_partition``, D's entries outside a subtask's
+            cell when it is seeded (1 inside), so the KL updates can move cell boundaries.
         higher_interval: with a ``buffer_size``, library steps between re-estimates of the
             higher layers from the buffer.
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
@@ -145,6 +160,8 @@ class OnlineConfig:
     nmf_tolerance: float = 1e-4
     birth_boost: float = 2.0
     birth_scope: str = "library"
+    subtask_partition: str = "none"
+    partition_floor: float = 0.05
     higher_interval: int = 10
     buffer_size: int | None = None
 
@@ -181,6 +198,17 @@ class OnlineConfig:
                 "birth_scope must be 'library', 'creator', 'creator_block', 'forager' or "
                 f"'visits'; got {self.birth_scope!r}"
             )
+        if self.subtask_partition not in SUBTASK_PARTITIONS:
+            raise ValueError(
+                f"subtask_partition must be one of {SUBTASK_PARTITIONS}; got "
+                f"{self.subtask_partition!r}"
+            )
+        if (
+            isinstance(self.partition_floor, bool)
+            or not isinstance(self.partition_floor, (int, float, np.number))
+            or not 0 <= self.partition_floor <= 1
+        ):
+            raise ValueError(f"partition_floor must lie in [0, 1]; got {self.partition_floor!r}")
         for name in ("nmf_threshold", "nmf_tolerance"):
             value = getattr(self, name)
             if (

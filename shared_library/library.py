@@ -48,7 +48,7 @@ from mlmdp_marl.online import (
 from mlmdp_marl.policies import column_normalised, row_normalised
 from mlmdp_marl.readonly import read_only
 from mlmdp_marl.view import LibraryView
-from shared_library import store
+from shared_library import partition, store
 from shared_library.birth import BirthRule, make_birth_rule
 from shared_library.provenance import Provenance
 from shared_library.store import SCHEMA_VERSION
@@ -126,6 +126,11 @@ class SharedTaskLibrary:
         # stalled) of its last refinement
         self._factors: list[FactorPair | None] = [None] * n_genesis
         self._nmf_memo: list[tuple[str, tuple[int, int], bool] | None] = [None] * n_genesis
+        # subtask_partition: per layer with factors, the cell of each row at its last seeding
+        # (named as D's columns), and the known graph / node ids of the last build
+        self._partition: list[np.ndarray | None] = [None] * n_genesis
+        self._partition_graph: list[tuple | None] = [None] * n_genesis
+        self._partition_cells: list[tuple | None] = [None] * n_genesis  # (graph and k, cells)
         # the schedule (see commit)
         self._pending: dict[str, list[Experience]] = {}
         self._step = 0
@@ -517,7 +522,7 @@ class SharedTaskLibrary:
                 n_sub = factors.n_subtasks
             else:
                 n_sub = self._subtask_counts[layer]
-                factors = self._grown(layer, model, n_sub)
+                factors = self._grown(layer, model, n_sub, layers)
                 self._factors[layer] = factors
                 if n_sub < 1:
                     break
@@ -540,9 +545,18 @@ class SharedTaskLibrary:
         if cfg.mixture_basis and base_factors is not None and base_factors.n_subtasks:
             self._subtask_basis = read_only(subtask_basis(self._layers[0], base_factors, cfg))
 
-    def _grown(self, layer: int, model: LayerModel, n_subtasks: int) -> FactorPair:
+    def _grown(
+        self, layer: int, model: LayerModel, n_subtasks: int, layers: list | None = None
+    ) -> FactorPair:
         """Layer ``layer``'s factors grown to ``model`` and ``n_subtasks`` subtasks: by the
-        birth rule at layer 0, on birth blocks of k^l consecutive rows above."""
+        birth rule at layer 0, on birth blocks of k^l consecutive rows above; with
+        ``subtask_partition`` on the partition of the layer's known graph (:meth:`_partitioned`)."""
+        if (
+            self.config.subtask_partition != "none"
+            and n_subtasks > 0
+            and (layer > 0 or self._birth.refined)
+        ):
+            return self._partitioned(layer, model, n_subtasks, layers or list(self._layers))
         if layer == 0:
             return self._birth.grow(self._factors[0], model, n_subtasks)
         return grow_factors(
@@ -552,6 +566,92 @@ class SharedTaskLibrary:
             birth_block=self.config.genesis_factors[layer],
             boost=self.config.birth_boost,
         )
+
+    def _layer_graph(
+        self, layer: int, model: LayerModel, layers: list
+    ) -> tuple[sp.csr_array, np.ndarray]:
+        """The known graph of ``layer``'s interior and the id of each node (the tie-break
+        order): the known map and state ids at layer 0; above, the graph of adjacent
+        subtasks of the layer below (by their main subtask, the argmax of D) and the smallest
+        state id of each subtask's region. ``layers``: the models of the build (below
+        ``layer``)."""
+        if layer == 0:
+            cached = self._partition_graph[0]
+            if cached is not None and cached[0] == model.n_interior:
+                return cached[1], cached[2]
+            graph = partition.known_graph(self._passive, model.states)
+            ids = np.asarray(model.states, dtype=np.int64)
+            self._partition_graph[0] = (model.n_interior, graph, ids)
+            return graph, ids
+        below_graph, below_ids = self._layer_graph(layer - 1, layers[layer - 1], layers)
+        D = self._factors[layer - 1].subtask_factor
+        labels = np.argmax(D, axis=1) if D.shape[1] else np.full(D.shape[0], -1)
+        k = model.n_interior
+        graph = partition.quotient_graph(below_graph, labels, k)
+        ids = np.full(k, np.iinfo(np.int64).max, dtype=np.int64)
+        np.minimum.at(ids, labels, below_ids)
+        empty = ids == np.iinfo(np.int64).max
+        ids[empty] = self.n_states + np.flatnonzero(empty)  # regionless subtasks: last, by name
+        return graph, ids
+
+    def _partitioned(
+        self, layer: int, model: LayerModel, n_subtasks: int, layers: list
+    ) -> FactorPair:
+        """``subtask_partition``: the factors of ``layer`` on the partition of its known graph
+        into ``n_subtasks`` cells (:mod:`shared_library.partition`), cells named after the
+        current columns they overlap most. Where the partition is unchanged on the rows the
+        factors already have, those rows are kept and new rows start on their cell (scaled to
+        the cell's mean); otherwise the factors are re-seeded on the cells and the next
+        refinement runs every KL update."""
+        graph, ids = self._layer_graph(layer, model, layers)
+        old = self._factors[layer]
+        key = (n_subtasks, ids.tobytes(), graph.indptr.tobytes(), graph.indices.tobytes())
+        cached = self._partition_cells[layer]
+        before = self._partition[layer]
+        if cached is not None and cached[0] == key:  # the same graph and k: the same cells
+            if (
+                old is not None
+                and before is not None
+                and before.size == old.subtask_factor.shape[0]
+            ):
+                return old  # already seeded on them (and maybe refined since)
+            labels = cached[1]
+        else:
+            cells = (
+                partition.medoid_partition
+                if self.config.subtask_partition == "medoids"
+                else partition.voronoi_partition
+            )
+            labels = cells(graph, n_subtasks, ids)
+            self._partition_cells[layer] = (key, labels)
+        previous_D = old.subtask_factor if old is not None and old.n_subtasks else None
+        labels = partition.match_labels(labels, previous_D, n_subtasks)
+        self._partition[layer] = labels
+        floor = self.config.partition_floor
+        if (
+            before is not None
+            and old is not None
+            and old.n_subtasks == n_subtasks
+            and before.size == old.subtask_factor.shape[0]
+            and before.size <= labels.size
+            and np.array_equal(before, labels[: before.size])
+        ):
+            if before.size == labels.size:
+                return old
+            D, W = old.subtask_factor, old.mixing_factor
+            n_old, n_new = D.shape[0], labels.size
+            scale = np.zeros(n_subtasks)
+            np.add.at(scale, before, D[np.arange(n_old), before])
+            scale /= np.maximum(np.bincount(before, minlength=n_subtasks), 1)
+            scale = np.where(scale > 0, scale, D.max(axis=0, initial=0.0))
+            fresh = labels[n_old:]
+            rows = np.tile(floor * scale, (n_new - n_old, 1))
+            rows[np.arange(n_new - n_old), fresh] = scale[fresh]
+            columns = np.tile(W.mean(axis=1, keepdims=True), (1, n_new - n_old))
+            return FactorPair(np.vstack([D, rows]), np.hstack([W, columns]))
+        self._nmf_memo[layer] = None
+        self._nmf_wait = self.config.nmf_interval
+        return partition.partition_factors(labels, n_subtasks, floor)
 
     def _buffer_local(self, model: LayerModel, buffer: np.ndarray) -> np.ndarray:
         local = np.full(self.n_states, -1, dtype=np.int64)

@@ -173,6 +173,7 @@ def _header(library: SharedTaskLibrary) -> dict:
         "has_buffer_at_build": library._buffer_at_build is not None,
         "subtask_rooms_sha256": _sha256_array(library._rooms),
         **birth.to_state(),
+        "partition": [None if p is None else p.tolist() for p in library._partition],
         "nmf_memo": [
             None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
             for m in library._nmf_memo
@@ -348,6 +349,13 @@ def _restore(library: SharedTaskLibrary, header: dict, arrays) -> None:
             np.array(arrays[f"D{layer}"]), np.array(arrays[f"W{layer}"])
         )
     library._nmf_memo = _parse_nmf_memo(header["nmf_memo"], len(library._nmf_memo))
+    cells = header.get("partition")  # subtask_partition: the cells of the last seeding
+    if cells is not None:
+        if not isinstance(cells, list) or len(cells) != len(library._partition):
+            raise TypeError(f"partition must be a list of {len(library._partition)} entries")
+        library._partition = [
+            None if entry is None else np.array(entry, dtype=np.int64) for entry in cells
+        ]
     library._step = header["step"]
     library._last_rebuild = header["last_rebuild"]
     library._last_nmf = header["last_nmf"]

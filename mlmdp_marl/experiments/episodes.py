@@ -216,6 +216,9 @@ class EpisodeResult:
             library or visits).
         checkpoints: the checkpoint steps.
         joined_at: agent -> step at which it joined (0 for everyone but newcomers).
+        quality: agent -> per checkpoint, the layer-0 subtask quality of its library
+            (:func:`mlmdp_marl.experiments.subtask_quality.library_quality`: region coherence,
+            and room purity where the layout has rooms); empty unless asked for.
     """
 
     goals_at: dict[str, list[int]]
@@ -228,6 +231,7 @@ class EpisodeResult:
     joined_at: dict[str, int]
     library_of: dict[str, int]
     borrowed_share: dict[str, float] = dataclasses.field(default_factory=dict)
+    quality: dict[str, list[dict]] = dataclasses.field(default_factory=dict)
 
 
 def play_foragers(
@@ -239,21 +243,45 @@ def play_foragers(
     steps: int,
     checkpoints: Sequence[int],
     join_at: Mapping[str, int] | None = None,
+    subtask_quality: bool = False,
 ) -> EpisodeResult:
     """Run ``steps`` steps of ``env`` with ``foragers`` (reset with ``seed``).
 
     A forager listed in ``join_at`` stays put (action 0) and records nothing until that step;
     its goals and first-goal step count from then on (the newcomer experiment).
+    ``subtask_quality``: also measure each library's layer-0 subtasks at every checkpoint
+    (``EpisodeResult.quality``).
     """
     agents = sorted(foragers)
     join_at = {a: int((join_at or {}).get(a, 0)) for a in agents}
     n_states = env.unwrapped.layout.n_states
     visited = {a: np.zeros(n_states, dtype=bool) for a in agents}
 
+    marks = {int(c) for c in checkpoints}
+    quality: dict[str, list[dict]] = {a: [] for a in agents} if subtask_quality else {}
+    if subtask_quality:
+        from mlmdp_marl.experiments.subtask_quality import library_quality
+
+        base = env.unwrapped
+        passive = base.passive_dynamics()
+        layout = base.layout
+        rooms = np.array([layout.room_of(s) for s in range(n_states)], dtype=np.int64)
+        rooms = rooms if layout.n_rooms else None
+
     def mark(step, observations, actions, rewards, observations_next, infos) -> None:
         for a in agents:
             if step > join_at[a] and a in observations_next:
                 visited[a][observations_next[a]] = True
+        if subtask_quality and step in marks:
+            measured: dict[int, dict] = {}
+            for a in agents:
+                lib = libraries.get(a)
+                if lib is None:
+                    quality[a].append({})
+                    continue
+                if id(lib) not in measured:
+                    measured[id(lib)] = library_quality(lib, passive, rooms)
+                quality[a].append(measured[id(lib)])
 
     record = step_loop(
         env,
@@ -301,4 +329,5 @@ def play_foragers(
         join_at,
         library_id,
         share,
+        quality,
     )

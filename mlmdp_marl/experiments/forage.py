@@ -27,7 +27,7 @@ from mlmdp_marl.experiments.episodes import (
 )
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
-from mlmdp_marl.online import BIRTH_SCOPES, OnlineConfig
+from mlmdp_marl.online import BIRTH_SCOPES, SUBTASK_PARTITIONS, OnlineConfig
 
 __all__ = ["add_arguments", "forage_job", "plot_results", "run"]
 
@@ -57,6 +57,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="library",
         choices=BIRTH_SCOPES,
         help="whose k^0 discoveries make and seed a subtask (OnlineConfig.birth_scope; library)",
+    )
+    parser.add_argument(
+        "--subtask-partition",
+        default="none",
+        choices=SUBTASK_PARTITIONS,
+        help="seed the subtask factors on a partition of the known map (OnlineConfig."
+        "subtask_partition; none)",
     )
     parser.add_argument("--no-sweeper", action="store_true", help="skip the sweeper reference")
     parser.add_argument(
@@ -101,11 +108,15 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
         steps=p["steps"],
         checkpoints=sorted(set(marks)),
         join_at=join_at,
+        subtask_quality=p["kind"] in ("online", "hier"),
     )
     rows = []
     for agent in sorted(foragers):
         coverage = result.coverage_step.get(result.library_of[agent])
-        for checkpoint, goals in zip(result.checkpoints, result.goals_at[agent], strict=True):
+        quality = result.quality.get(agent) or [{}] * len(result.checkpoints)
+        for checkpoint, goals, measured in zip(
+            result.checkpoints, result.goals_at[agent], quality, strict=True
+        ):
             rows.append(
                 {
                     "agent": agent,
@@ -121,9 +132,18 @@ def forage_job(spec: RunSpec) -> list[dict[str, Any]]:
                     "subtasks_borrowed": result.subtasks_borrowed[agent],
                     "borrowed_share": round(result.borrowed_share.get(agent, 0.0), 6),
                     "joined_at": result.joined_at[agent],
+                    "coherence": _rounded(measured.get("coherence")),
+                    "purity": _rounded(measured.get("purity")),
                 }
             )
     return rows
+
+
+def _rounded(value) -> float | None:
+    """A quality figure for the results table (None when not measured or not defined)."""
+    if value is None or not np.isfinite(value):
+        return None
+    return round(float(value), 4)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -134,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
             "count_scope": args.count_scope,
             "hierarchy": args.hierarchy,
             "birth_scope": args.birth_scope,
+            "subtask_partition": args.subtask_partition,
         }
     )
     try:  # record the scope the libraries grow with ("visits" for --library map)
@@ -170,8 +191,18 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-SUMMARY_COLUMNS = ("goals", "first_goal", "subtasks_created", "subtasks_borrowed", "borrowed_share")
-"""Per-forager columns of the printed table (``borrowed_share``: see ``EpisodeResult``)."""
+SUMMARY_COLUMNS = (
+    "goals",
+    "first_goal",
+    "subtasks_created",
+    "subtasks_borrowed",
+    "borrowed_share",
+    "coherence",
+    "purity",
+)
+"""Per-forager columns of the printed table (``borrowed_share``: see ``EpisodeResult``;
+``coherence`` and ``purity``: the layer-0 subtask quality of its library at the end,
+:mod:`mlmdp_marl.experiments.subtask_quality`)."""
 
 
 def _final_rows(rows: list[dict]) -> list[dict]:
@@ -190,8 +221,9 @@ def _print_summary(rows: list[dict], kind: str, modes, steps: int) -> None:
             continue
         row = {"condition": condition}
         for column in SUMMARY_COLUMNS:
-            summary = summarise(chosen, by=["condition"], value=column, unit="seed")
-            digits = 2 if column == "borrowed_share" else 1
+            usable = [r for r in chosen if r.get(column) is not None and r.get(column) != ""]
+            summary = summarise(usable, by=["condition"], value=column, unit="seed")
+            digits = 2 if column in ("borrowed_share", "coherence", "purity") else 1
             row[column] = (
                 f"{summary[0]['mean']:.{digits}f} +- {summary[0]['sem']:.{digits}f}"
                 if summary

@@ -1,0 +1,203 @@
+"""Spatially coherent partitions of what a library knows, to seed its subtask factors from.
+
+With ``OnlineConfig.subtask_partition = "voronoi"`` a layer's subtasks are not seeded on the
+states whose discovery created them (who found which state first) but on a partition of the
+layer's known graph into as many connected cells as the layer has subtasks:
+
+1. the graph: at layer 0 the known map (seen states, an edge where the passive dynamics move
+   between two of them); at layer l >= 1 the graph of adjacent layer-(l-1) subtasks (an edge
+   where the known map joins two states whose main subtasks, the argmax of D, differ);
+2. k seeds by farthest-point sampling on breadth-first distances: the first is the node
+   farthest from the node of the smallest id, each next one the node farthest from the seeds
+   so far (unreached nodes first, so every component gets a seed while seeds last);
+3. breadth-first Voronoi cells: each node joins its nearest seed (ties: the earlier seed);
+   every cell is connected;
+4. cells are matched to the existing factor columns by overlap (Hungarian assignment), so a
+   subtask keeps its name when its region stays where it was;
+5. the factors start from the cells (``D`` = 1 on the cell and ``floor`` elsewhere, ``W = D^T``)
+   and the KL updates refine them from there.
+
+Ties are broken by ``ids`` (global state ids at layer 0; the smallest state id of each subtask's
+region above), never by discovery order or column names, so the partition is a function of the
+known graph and k alone: the same whichever forager found which state first. The library
+re-seeds whenever the partition changes (a rebuild that adds states or subtasks); otherwise the
+factors are left to the KL updates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse.csgraph import breadth_first_order, shortest_path
+
+from mlmdp_marl.online import SUBTASK_PARTITIONS, FactorPair
+
+__all__ = [
+    "PARTITIONS",
+    "farthest_point_seeds",
+    "known_graph",
+    "match_labels",
+    "medoid_partition",
+    "partition_factors",
+    "quotient_graph",
+    "voronoi_labels",
+    "voronoi_partition",
+]
+
+PARTITIONS = SUBTASK_PARTITIONS
+"""The values of ``OnlineConfig.subtask_partition``."""
+
+
+def known_graph(passive_dynamics: object, states: np.ndarray) -> sp.csr_array:
+    """The undirected graph of the known map: rows/columns in ``states`` order, an edge where
+    the passive dynamics move between two distinct known states (either direction)."""
+    states = np.asarray(states, dtype=np.int64)
+    rows = sp.csr_array(passive_dynamics)[states][:, states]
+    graph = sp.csr_array((rows + rows.T) > 0, dtype=np.int8)
+    graph.setdiag(0)
+    graph.eliminate_zeros()
+    return sp.csr_array(graph)
+
+
+def quotient_graph(graph: sp.csr_array, labels: np.ndarray, n_labels: int) -> sp.csr_array:
+    """The graph of adjacent labels: an edge between labels a != b where ``graph`` joins a node
+    labelled a to one labelled b; labels < 0 are ignored."""
+    coo = sp.coo_array(graph)
+    a, b = labels[coo.row], labels[coo.col]
+    keep = (a >= 0) & (b >= 0) & (a != b)
+    quotient = sp.csr_array(
+        (np.ones(int(keep.sum()), dtype=np.int8), (a[keep], b[keep])), shape=(n_labels, n_labels)
+    )
+    quotient = sp.csr_array((quotient + quotient.T) > 0, dtype=np.int8)
+    return quotient
+
+
+def _distances(graph: sp.csr_array, source: int) -> np.ndarray:
+    return shortest_path(graph, method="D", unweighted=True, directed=False, indices=int(source))
+
+
+def farthest_point_seeds(graph: sp.csr_array, k: int, ids: np.ndarray) -> np.ndarray:
+    """``k`` seed nodes of ``graph`` by farthest-point sampling on breadth-first distances.
+
+    The first seed is the node farthest from the node of the smallest id; each next seed is
+    the node farthest from all seeds so far (unreached nodes count as infinitely far, so each
+    component gets a seed while seeds last). Ties go to the smallest id. With ``k`` >= the
+    number of nodes every node is a seed (in that order).
+    """
+    n = graph.shape[0]
+    ids = np.asarray(ids)
+    k = int(min(k, n))
+    if k <= 0:
+        return np.zeros(0, dtype=np.int64)
+    rank = np.empty(n, dtype=np.int64)
+    rank[np.argsort(ids, kind="stable")] = np.arange(n)  # tie-break order: by id
+
+    def farthest(distance: np.ndarray) -> int:
+        far = np.where(np.isfinite(distance), distance, np.inf)
+        best = far.max()
+        candidates = np.flatnonzero(far == best)
+        return int(candidates[np.argmin(rank[candidates])])
+
+    start = int(np.argmin(rank))
+    first = farthest(_distances(graph, start))
+    seeds = [first]
+    nearest = _distances(graph, first)
+    nearest[first] = -1.0
+    for _ in range(1, k):
+        nxt = farthest(nearest)
+        seeds.append(nxt)
+        nearest = np.minimum(nearest, _distances(graph, nxt))
+        nearest[seeds] = -1.0
+    return np.array(seeds, dtype=np.int64)
+
+
+def voronoi_labels(graph: sp.csr_array, seeds: np.ndarray) -> np.ndarray:
+    """Each node's nearest seed (its index in ``seeds``) by breadth-first distance; ties go to
+    the earlier seed, so every cell is connected. Nodes no seed reaches take the label of
+    their component's smallest-index node if it has one, else 0."""
+    n = graph.shape[0]
+    if seeds.size == 0:
+        return np.zeros(n, dtype=np.int64)
+    distance = shortest_path(
+        graph, method="D", unweighted=True, directed=False, indices=np.asarray(seeds)
+    )
+    labels = np.argmin(distance, axis=0).astype(np.int64)  # first minimum: earlier seed
+    unreached = ~np.isfinite(distance.min(axis=0))
+    if unreached.any():  # fewer seeds than components: whole components join seed 0's label
+        for node in np.flatnonzero(unreached):
+            order = breadth_first_order(graph, int(node), directed=False, return_predecessors=False)
+            labels[order] = 0
+    return labels
+
+
+def voronoi_partition(graph: sp.csr_array, k: int, ids: np.ndarray) -> np.ndarray:
+    """Labels in ``[0, k)`` of the breadth-first Voronoi cells of ``k`` farthest-point seeds
+    (fewer distinct labels only if the graph has fewer than ``k`` nodes)."""
+    return voronoi_labels(graph, farthest_point_seeds(graph, k, ids))
+
+
+def _medoid(graph: sp.csr_array, members: np.ndarray, rank: np.ndarray) -> int:
+    """The node of ``members`` with the least summed breadth-first distance to the others inside
+    the cell (ties: the smallest rank)."""
+    if members.size <= 2:
+        return int(members[np.argmin(rank[members])])
+    inside = graph[members][:, members]
+    distance = shortest_path(inside, method="D", unweighted=True, directed=False)
+    distance[~np.isfinite(distance)] = members.size  # (cells are connected; safety)
+    cost = distance.sum(axis=0)
+    best = members[cost == cost.min()]
+    return int(best[np.argmin(rank[best])])
+
+
+def medoid_partition(
+    graph: sp.csr_array, k: int, ids: np.ndarray, iterations: int = 10
+) -> np.ndarray:
+    """:func:`voronoi_partition`, then graph k-medoids (Lloyd) iterations: each seed moves to its
+    cell's medoid (least summed distance inside the cell; ties: the smallest id) and the cells
+    are re-assigned, until the seeds stop moving or after ``iterations`` rounds. The seeds
+    then sit in the middle of their places rather than at the map's far points, so the cells
+    follow bottlenecks (doors) better."""
+    ids = np.asarray(ids)
+    n = graph.shape[0]
+    rank = np.empty(n, dtype=np.int64)
+    rank[np.argsort(ids, kind="stable")] = np.arange(n)
+    seeds = farthest_point_seeds(graph, k, ids)
+    labels = voronoi_labels(graph, seeds)
+    for _ in range(int(iterations)):
+        moved = np.array(
+            [_medoid(graph, np.flatnonzero(labels == c), rank) for c in range(seeds.size)],
+            dtype=np.int64,
+        )
+        if np.array_equal(moved, seeds):
+            break
+        seeds = moved
+        labels = voronoi_labels(graph, seeds)
+    return labels
+
+
+def match_labels(labels: np.ndarray, previous: np.ndarray | None, k: int) -> np.ndarray:
+    """Rename the cells of ``labels`` (in ``[0, k)``) to the columns of ``previous`` (a factor
+    D whose rows are the first nodes of ``labels``) they overlap most (Hungarian assignment on
+    the summed row-normalised membership of each cell in each column); cells that overlap no
+    column take the remaining names (new subtasks)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    if previous is None or previous.size == 0 or k == 0:
+        return labels.copy()
+    old = np.asarray(previous, dtype=np.float64)
+    n_old, k_old = old.shape
+    rows = old / np.maximum(old.sum(axis=1, keepdims=True), 1e-300)
+    overlap = np.zeros((k, max(k, k_old)))
+    np.add.at(overlap[:, :k_old], labels[:n_old], rows)
+    cell, column = linear_sum_assignment(overlap, maximize=True)
+    rename = np.full(k, -1, dtype=np.int64)
+    rename[cell] = column
+    return rename[labels]
+
+
+def partition_factors(labels: np.ndarray, k: int, floor: float) -> FactorPair:
+    """Factors seeded on a partition: ``D[s, labels[s]] = 1``, ``floor`` elsewhere; ``W = D^T``."""
+    n = labels.size
+    D = np.full((n, k), float(floor))
+    D[np.arange(n), labels] = 1.0
+    return FactorPair(D, D.T.copy())
