@@ -73,10 +73,13 @@ def summary(paths):
         key = (r["world"], r["agents"], r["rule"], r["library"], r.get("tag", ""))
         per = np.mean([g for g in r["goals"].values()], axis=0)  # goals per forager
         by.setdefault(key, {})[r["seed"]] = (r["checkpoints"], per, r["quality"])
+        for agent, goals in r["goals"].items():  # each forager on its own (lone foragers)
+            lone = (*key[:3], key[3] + "/forager", key[4])
+            by.setdefault(lone, {})[(r["seed"], agent)] = (r["checkpoints"], goals, r["quality"])
     worlds = sorted({k[:2] for k in by})
     for world, agents in worlds:
         print(f"\n== {world}, K = {agents}")
-        keys = sorted(k for k in by if k[:2] == (world, agents))
+        keys = sorted(k for k in by if k[:2] == (world, agents) and "/" not in k[3])
         for k in keys:
             seeds = sorted(by[k])
             cps = by[k][seeds[0]][0]
@@ -112,28 +115,36 @@ def summary(paths):
             print(f"  {label} [n={len(seeds)}]: " + "; ".join(parts))
 
         tags = sorted({k[4] for k in keys})
+        rules = sorted({k[2] for k in keys} - {"none"})
         for tag in tags:
-            for rule in ("none", "voronoi"):
+            for rule in ["none", *rules]:
                 compare(
                     (world, agents, rule, "shared", tag),
                     (world, agents, rule, "independent", tag),
                     f"{rule} shared/indep {tag}",
                 )
-            compare(
-                (world, agents, "voronoi", "shared", tag),
-                (world, agents, "none", "shared", tag),
-                f"shared voronoi/none {tag}",
-            )
-            compare(
-                (world, agents, "voronoi", "independent", tag),
-                (world, agents, "none", "independent", tag),
-                f"lone (indep) voronoi/none {tag}",
-            )
-            compare(
-                (world, agents, "voronoi", "shared", tag),
-                (world, agents, "none", "independent", tag),
-                f"voronoi shared / today's indep {tag}",
-            )
+            for rule in rules:
+                compare(
+                    (world, agents, rule, "shared", tag),
+                    (world, agents, "none", "shared", tag),
+                    f"shared {rule}/none {tag}",
+                )
+                compare(
+                    (world, agents, rule, "independent/forager", tag),
+                    (world, agents, "none", "independent/forager", tag),
+                    f"lone foragers {rule}/none (pairs = seed x forager) {tag}",
+                )
+                compare(
+                    (world, agents, rule, "shared", tag),
+                    (world, agents, "none", "independent", tag),
+                    f"{rule} shared / today's indep {tag}",
+                )
+            if "medoids" in rules and "voronoi" in rules:
+                compare(
+                    (world, agents, "medoids", "shared", tag),
+                    (world, agents, "voronoi", "shared", tag),
+                    f"shared medoids/voronoi {tag}",
+                )
 
 
 def main():
