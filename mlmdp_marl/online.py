@@ -125,6 +125,12 @@ class OnlineConfig:
         higher_interval: with a ``buffer_size``, library steps between re-estimates of the
             higher layers from the buffer.
         buffer_size: transitions kept for the higher-layer estimate (F.5); None keeps all.
+        subtask_support: "any" (a layer-0 subtask's column of D may hold mass anywhere) or
+            "connected" (after every growth and refinement each column is cut to the states
+            within ``SUPPORT_HOPS`` steps of the connected region, holding its peak, of the
+            states where it is a main subtask, :func:`connected_support`): a subtask is one place,
+            so the higher layer's dynamics (E12-E19, started from D) cannot jump between
+            distant rooms that one subtask happens to span (issue 14).
     """
 
     state_reward: float = -1.0
@@ -147,6 +153,7 @@ class OnlineConfig:
     birth_scope: str = "library"
     higher_interval: int = 10
     buffer_size: int | None = None
+    subtask_support: str = "any"
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -208,6 +215,10 @@ class OnlineConfig:
             value = getattr(self, name)
             if not _is_whole(value) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+        if self.subtask_support not in ("any", "connected"):
+            raise ValueError(
+                f"subtask_support must be 'any' or 'connected'; got {self.subtask_support!r}"
+            )
         if self.buffer_size is not None and (
             not _is_whole(self.buffer_size) or self.buffer_size < 1
         ):
@@ -500,6 +511,90 @@ DENSE_FLOOR = 1e-170
 
 BIRTH_BOOST = 2.0
 """Default factor on a new subtask's birth block (:func:`grow_factors`, ``birth_boost``)."""
+
+
+SUPPORT_LEVEL = 0.5
+"""A state is in a subtask's region when its D entry is >= this fraction of the state's largest
+entry (the subtask is one of its main ones; ``connected_support``)."""
+SUPPORT_HOPS = 3
+"""Steps of the layer's graph kept around that region (the subtask's soft edge)."""
+
+
+def connected_support(
+    factors: FactorPair,
+    model: LayerModel,
+    *,
+    level: float = SUPPORT_LEVEL,
+    hops: int = SUPPORT_HOPS,
+) -> FactorPair:
+    """Each column of D cut to one place: the connected region (in the layer's interior
+    graph) of the states where it is a main subtask (D entry >= ``level`` x the row's largest)
+    that holds the column's peak, widened by
+    ``hops`` steps; every entry outside is set to 0. A row that would be all 0 takes the
+    subtasks whose places are nearest to it (one more step at a time); a row no place reaches
+    keeps its entries. W is unchanged. The multiplicative updates keep zeros zero, so a cut stays cut
+    until new rows (the per-column mean) are added, which the next call cuts again.
+    """
+    D = np.array(factors.subtask_factor, dtype=np.float64)
+    n, k = D.shape
+    if k == 0 or n == 0:
+        return factors
+    from scipy.sparse.csgraph import connected_components
+
+    graph = sp.csr_array(model.interior_dynamics)
+    graph = sp.csr_array(((graph + graph.T) > 0).astype(np.float64))
+    step = sp.csr_array(graph + sp.eye_array(n, format="csr"))
+    peaks = np.argmax(D, axis=0)
+    peak_values = D[peaks, np.arange(k)]
+    row_peak = D.max(axis=1, keepdims=True)
+    strong = (D >= level * row_peak) & (row_peak > 0)
+    keep = np.zeros((n, k), dtype=bool)
+    for j in range(k):
+        rows = np.flatnonzero(strong[:, j])
+        if rows.size == 0:
+            continue
+        _, labels = connected_components(graph[rows][:, rows], directed=False)
+        own = labels[np.searchsorted(rows, peaks[j])]
+        keep[rows[labels == own], j] = True
+    region = keep.astype(np.float64)
+    for _ in range(hops):  # its soft edge
+        region = step @ region
+    keep = region > 0
+    cut = np.where(keep, D, 0.0)
+    empty = ~np.any(cut > 0, axis=1)
+    while np.any(empty):  # a state in no subtask's place joins the places nearest to it
+        region = step @ region
+        grown = (region > 0) & empty[:, None]
+        if not np.any(grown & (D > 0)):
+            break
+        cut = np.where(grown, D, cut)
+        empty = ~np.any(cut > 0, axis=1)
+    cut[empty] = D[empty]
+    return FactorPair(cut, factors.mixing_factor)
+
+
+def room_support(factors: FactorPair, model: LayerModel, rooms: np.ndarray) -> FactorPair:
+    """Diagnostic (issue 14; it reads the env's rooms, which a learner does not have): each
+    column of D cut to its main room (the room holding most of its mass) and the rooms next to
+    it; a row left all 0 keeps its entries. ``rooms``: the room of every global state."""
+    D = np.array(factors.subtask_factor, dtype=np.float64)
+    n, k = D.shape
+    if k == 0 or n == 0:
+        return factors
+    labels = np.asarray(rooms)[model.states]
+    n_rooms = int(labels.max()) + 1
+    graph = sp.coo_array(model.interior_dynamics)
+    near = np.eye(n_rooms, dtype=bool)
+    near[labels[graph.row], labels[graph.col]] = True
+    near |= near.T
+    mass = np.zeros((n_rooms, k))
+    np.add.at(mass, labels, D)
+    main = mass.argmax(axis=0)
+    keep = near[main][:, labels].T  # (n, k): state's room next to column's main room
+    cut = np.where(keep, D, 0.0)
+    empty = ~np.any(cut > 0, axis=1)
+    cut[empty] = D[empty]
+    return FactorPair(cut, factors.mixing_factor)
 
 
 def grow_factors(

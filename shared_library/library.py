@@ -40,9 +40,11 @@ from mlmdp_marl.online import (
     access_matrix,
     build_base_layer,
     build_higher_layer,
+    connected_support,
     copy_basis_target,
     grow_factors,
     refine_factors,
+    room_support,
     subtask_basis,
 )
 from mlmdp_marl.policies import column_normalised, row_normalised
@@ -518,6 +520,11 @@ class SharedTaskLibrary:
             else:
                 n_sub = self._subtask_counts[layer]
                 factors = self._grown(layer, model, n_sub)
+                if layer == 0 and cfg.subtask_support == "connected" and n_sub > 0:
+                    factors = connected_support(factors, model)
+                diagnostic_rooms = getattr(self, "_support_rooms", None)
+                if layer == 0 and diagnostic_rooms is not None and n_sub > 0:
+                    factors = room_support(factors, model, diagnostic_rooms)  # issue 14
                 self._factors[layer] = factors
                 if n_sub < 1:
                     break

@@ -36,6 +36,11 @@ class ForagerConfig:
         recompose_interval: own steps between recompositions of the forager's task (T_hl).
         count_scope: "agent" (its own visit counts) or "shared" (the library's, summed over
             its foragers).
+        novelty_form: the base layer's novelty (E22) as a function of the counts f:
+            "count" ``-beta (f - min f)`` (raw counts: its spread grows with steps, issue 14);
+            "relative" ``-beta (f - min f) / max(mean f, 1)`` (counts in units of the mean
+            count, the mean over the modelled base states at the recomposition: a scale that
+            does not grow with steps); "log" ``-beta (log(1 + f) - log(1 + min f))``.
     """
 
     novelty_sharpness: float = 3.0
@@ -47,6 +52,7 @@ class ForagerConfig:
     instruction_scale: float = 10.0
     recompose_interval: int = 10
     count_scope: str = "agent"
+    novelty_form: str = "count"
 
     def __post_init__(self) -> None:
         for name in (
@@ -88,6 +94,10 @@ class ForagerConfig:
         ):
             raise ValueError(f"recompose_interval must be an integer >= 1; got {interval!r}")
         object.__setattr__(self, "recompose_interval", int(interval))
+        if self.novelty_form not in ("count", "relative", "log"):
+            raise ValueError(
+                f"novelty_form must be 'count', 'relative' or 'log'; got {self.novelty_form!r}"
+            )
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")
 

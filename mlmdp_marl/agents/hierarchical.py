@@ -132,14 +132,36 @@ def higher_desirabilities(
     )
 
 
+def novelty_inputs(
+    counts: np.ndarray, condition: str, config: ForagerConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The counts the base novelty reads and its sharpness per forager, for
+    ``config.novelty_form``: (g (K, n_0), beta (K,)), the novelty being ``-beta (g - min g)``
+    and a weight ``exp(offset - beta g)``. "count": g = f; "relative": g = f and beta divided
+    by max(mean f, 1); "log": g = log(1 + f)."""
+    beta = np.full(counts.shape[0], base_sharpness(condition, config))
+    if config.novelty_form == "log":
+        return np.log1p(counts), beta
+    if config.novelty_form == "relative" and counts.shape[1]:
+        beta = beta / np.maximum(counts.mean(axis=1), 1.0)
+    return counts, beta
+
+
 def task_log_weights(
     view: object, counts: np.ndarray, here: np.ndarray, condition: str, config: ForagerConfig
 ) -> np.ndarray:
     """The base copy weights' logs before range scaling, (K, n_0).
 
-    Novelty (E22) and, in the weights form, kappa log(M_0 u^1 / max) from the higher layers.
+    Novelty (E22, in ``config.novelty_form``) and, in the weights form, kappa log(M_0 u^1 /
+    max) from the higher layers (which read the raw counts).
     """
-    log_w = novelty_log_weights(counts, base_sharpness(condition, config))
+    if config.novelty_form == "count":
+        log_w = novelty_log_weights(counts, base_sharpness(condition, config))
+    else:
+        read, betas = novelty_inputs(counts, condition, config)
+        log_w = np.stack(
+            [novelty_log_weights(read[k : k + 1], float(betas[k]))[0] for k in range(len(betas))]
+        )
     if composes_weights(condition, config) and len(view.layers) >= 2 and view.n_subtasks(0) >= 2:
         log_w += higher_desirabilities(view, counts, here, config)[0]
     return log_w
@@ -202,12 +224,21 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
                 _solved_z_here(base, spot, log_w[k]),
                 near_max(membership0, log_w[k], spot),
             )
-    offsets = log_w + beta * counts
-    weights = copy_weights(offsets, counts, beta)
+    if first.config.novelty_form == "count":
+        offsets = log_w + beta * counts
+        weights = copy_weights(offsets, counts, beta)
+        betas = np.full(len(foragers), beta)
+    else:
+        read, betas = novelty_inputs(counts, first.condition, first.config)
+        offsets = log_w + betas[:, None] * read
+        weights = np.stack(
+            [copy_weights(offsets[k : k + 1], read[k : k + 1], betas[k])[0] for k in range(len(betas))]
+        )
     for k, forager in enumerate(foragers):  # nothing is changed before this line
         _composed(forager, view, states[k])
         forager._offsets = offsets[k]
         forager._weights = weights[k]
+        forager._beta = float(betas[k])  # "relative": the sharpness until the next recompose
         # a visit moves a weight between recompositions (own counts, base novelty)
         forager._moves_weights = forager._beta > 0.0 and not forager._shared
         forager._scale = float(scales[k])
@@ -281,6 +312,7 @@ class HierarchicalForager:
         self._beta = base_sharpness(condition, config)
         self._mixture = config.hierarchy == "mixture" and condition in ("hier", "online")
         self._shared = config.count_scope == "shared" and self._beta > 0.0
+        self._log_novelty = config.novelty_form == "log"
         self._passive = condition == "passive"
         self._interval = config.recompose_interval
         self._alpha = float(config.passive_weight)
@@ -364,7 +396,8 @@ class HierarchicalForager:
             if local >= 0:
                 weights = self._weights
                 old = weights.item(local)
-                new = copy_weight(self._offsets.item(local), count, self._beta)
+                read = math.log1p(count) if self._log_novelty else count
+                new = copy_weight(self._offsets.item(local), read, self._beta)
                 weights[local] = new
                 if self._far and old != new:
                     self._far_update(view, local, new - old)

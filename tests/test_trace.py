@@ -1,0 +1,100 @@
+"""The tracing tool (issue 14): it does not change the run it traces, and "stuck" is testable."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from mlmdp_marl.agents import ForagerConfig, HierarchicalForager
+from mlmdp_marl.experiments import trace as T
+from mlmdp_marl.online import FactorPair, OnlineConfig, connected_support
+
+
+def test_tracing_does_not_change_the_run(tmp_path) -> None:
+    kwargs = {"n_rooms": 4, "seed": 7, "steps": 600, "window": 100}
+    quiet = T.trace_run(snapshots=False, **kwargs)
+    traced = T.trace_run(snapshots=True, **kwargs)
+    assert traced.goal_steps == quiet.goal_steps
+    assert np.array_equal(traced.state_per_step, quiet.state_per_step)
+    assert len(traced.windows) == 6
+    last = traced.windows[-1]
+    for key in ("room_visits", "policy", "log_z_room_max", "log_weight_room_max", "log_u1"):
+        assert key in last
+    assert abs(sum(last["policy"]["controlled"]) - 1.0) < 1e-3
+    paths = T.write_trace(traced, str(tmp_path))
+    with open(paths["json"], encoding="utf-8") as handle:
+        assert json.load(handle)["goals"] == traced.goals
+    assert os.path.getsize(paths["windows"]) > 0
+    T.plot_trace(traced, str(tmp_path / "trace.png"))
+
+
+def test_stuck_windows_flag_a_run_that_stays_in_its_most_visited_rooms() -> None:
+    rng = np.random.default_rng(0)
+    n_rooms = 20
+    roaming = rng.integers(0, n_rooms, size=20_000)
+    assert not T.is_stuck(roaming, n_rooms, coverage_step=1_000)
+    stuck = roaming.copy()
+    stuck[:5_000] = np.arange(5_000) % n_rooms  # covers the map
+    stuck[5_000:7_000] = 3  # room 3 becomes the most visited
+    stuck[7_000:14_000] = 3 + (np.arange(7_000) % 2)  # then it stays in rooms 3-4
+    windows = T.stuck_windows(stuck, n_rooms, coverage_step=5_000)
+    assert windows and windows[0][0] == 10_001 and windows[0][1] > 0.8
+    assert not T.is_stuck(stuck, n_rooms, coverage_step=None)  # never covered: not tested
+
+
+def test_late_decline_ratio() -> None:
+    even = np.arange(100, 50_001, 100)
+    assert T.late_decline_ratio(even) == pytest.approx(1.0)
+    fading = np.concatenate([np.arange(100, 40_001, 100), np.arange(40_200, 50_001, 200)])
+    assert T.late_decline_ratio(fading) == pytest.approx(0.5)
+
+
+def test_connected_support_cuts_a_column_to_one_place() -> None:
+    from mlmdp_marl.online import build_base_layer
+    import scipy.sparse as sp
+
+    n = 30  # a chain of 30 states
+    rows = np.r_[np.arange(n - 1), np.arange(1, n)]
+    cols = np.r_[np.arange(1, n), np.arange(n - 1)]
+    P = sp.csr_array((np.full(rows.size, 0.5), (rows, cols)), shape=(n, n))
+    P = sp.csr_array(P.multiply(1.0 / P.sum(axis=1)[:, None]))
+    model = build_base_layer(P, np.arange(n), OnlineConfig())
+    D = np.full((n, 2), 0.01)
+    D[0:5, 0] = 1.0  # subtask 0 lives at both ends: its peak at 0-4, a second lobe at 25-29
+    D[25:30, 0] = 0.9
+    D[5:25, 1] = 1.0
+    cut = connected_support(FactorPair(D, np.ones((2, n))), model).subtask_factor
+    assert np.all(cut[0:5, 0] > 0) and np.all(cut[25:30, 0] == 0)  # the far lobe is gone
+    assert np.all(cut[0:8, 0] > 0) and np.all(cut[8:30, 0] == 0)  # the edge: 3 steps
+    assert np.all(cut.sum(axis=1) > 0)  # every state keeps a subtask
+
+
+@pytest.mark.parametrize("form", ["relative", "log"])
+def test_novelty_forms_keep_weights_equal_to_the_rule_between_recompositions(form) -> None:
+    from library_fixtures import rooms_env
+
+    from mlmdp_marl.experiments.episodes import library_for
+    from mlmdp_marl.experiments.loop import step_loop
+
+    env = rooms_env(n_agents=1, n_rooms=3, max_cycles=300)
+    library = library_for(env)
+    n = env.unwrapped.layout.n_states
+    forager = HierarchicalForager(
+        "forager_0", n, config=ForagerConfig(novelty_form=form, recompose_interval=50), rng=3
+    )
+    checked = []
+
+    def check(step, *_):
+        if forager.weights.size and forager._version == library.view().version:
+            counts = forager.counts[library.view().layers[0].states]
+            read = np.log1p(counts) if form == "log" else counts
+            expected = np.exp(np.asarray(forager.offsets) - forager._beta * read)
+            assert np.allclose(forager.weights, expected, rtol=1e-12, atol=0)
+            checked.append(step)
+
+    step_loop(env, {"forager_0": forager}, {"forager_0": library}, seed=3, steps=300,
+              after_step=check)
+    assert checked
