@@ -130,7 +130,12 @@ class OnlineConfig:
             within ``SUPPORT_HOPS`` steps of the connected region, holding its peak, of the
             states where it is a main subtask, :func:`connected_support`): a subtask is one place,
             so the higher layer's dynamics (E12-E19, started from D) cannot jump between
-            distant rooms that one subtask happens to span (issue 14).
+            distant rooms that one subtask happens to span (issue 14); "local" (a new state's
+            row of D from its known neighbours' rows, :func:`local_rows`, instead of every
+            column's mean); "local_connected" (both); "connected_access" (D itself, the
+            NMF and the memberships untouched: only the higher layer's dynamics are built from
+            the connected cut of D, so a subtask's start distribution at layer 1, E19, is one
+            place).
     """
 
     state_reward: float = -1.0
@@ -215,9 +220,9 @@ class OnlineConfig:
             value = getattr(self, name)
             if not _is_whole(value) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
-        if self.subtask_support not in ("any", "connected"):
+        if self.subtask_support not in SUBTASK_SUPPORTS:
             raise ValueError(
-                f"subtask_support must be 'any' or 'connected'; got {self.subtask_support!r}"
+                f"subtask_support must be one of {SUBTASK_SUPPORTS}; got {self.subtask_support!r}"
             )
         if self.buffer_size is not None and (
             not _is_whole(self.buffer_size) or self.buffer_size < 1
@@ -457,7 +462,10 @@ def build_higher_layer(
             estimate is restricted to them (mass leaving them is lost, then rows renormalised).
             None uses every state, which is the offline construction exactly.
     """
-    access = access_matrix(factors, config)
+    if config.subtask_support == "connected_access" and model.layer == 0:
+        access = access_matrix(connected_support(factors, model), config)
+    else:
+        access = access_matrix(factors, config)
     interior, frontier, into_subtasks = _augmented_blocks(model, access)
     keep = None if buffer_states is None else np.unique(np.asarray(buffer_states, dtype=np.int64))
     if keep is not None:
@@ -513,6 +521,8 @@ BIRTH_BOOST = 2.0
 """Default factor on a new subtask's birth block (:func:`grow_factors`, ``birth_boost``)."""
 
 
+SUBTASK_SUPPORTS = ("any", "connected", "local", "local_connected", "connected_access")
+"""The values of ``OnlineConfig.subtask_support``."""
 SUPPORT_LEVEL = 0.5
 """A state is in a subtask's region when its D entry is >= this fraction of the state's largest
 entry (the subtask is one of its main ones; ``connected_support``)."""
@@ -573,6 +583,47 @@ def connected_support(
     return FactorPair(cut, factors.mixing_factor)
 
 
+def local_rows(
+    factors: FactorPair, old_states: int, old_subtasks: int, model: LayerModel
+) -> FactorPair:
+    """New state rows of D (rows ``old_states`` on) from their neighbours, not the column means.
+
+    The mean rule (:func:`grow_factors`) puts a newly seen state into every subtask at its
+    average level, also subtasks far away; the multiplicative updates keep what they are
+    given, so a subtask can keep a lobe in a distant room for good (issue 14: one subtask in
+    rooms 0, 1 and 26 of 50). Here a new row's entries in the old subtasks are the mean of its
+    already-known neighbours' rows in the layer's interior graph (new states reached only
+    through other new states in the order they are reached); a new row no known state reaches
+    keeps the mean rule. Entries in new subtask columns (their birth seeding) are unchanged.
+    """
+    D = np.array(factors.subtask_factor, dtype=np.float64)
+    n = D.shape[0]
+    if old_states >= n or old_subtasks == 0:
+        return factors
+    graph = sp.csr_array(model.interior_dynamics)
+    graph = sp.csr_array(((graph + graph.T) > 0).astype(np.float64))
+    indptr, indices = graph.indptr, graph.indices
+    known = np.zeros(n, dtype=bool)
+    known[:old_states] = True
+    pending = list(range(old_states, n))
+    while pending:
+        left = []
+        filled = []
+        for r in pending:
+            nbrs = indices[indptr[r] : indptr[r + 1]]
+            nbrs = nbrs[known[nbrs] & (nbrs != r)]
+            if nbrs.size:
+                D[r, :old_subtasks] = D[nbrs, :old_subtasks].mean(axis=0)
+                filled.append(r)
+            else:
+                left.append(r)
+        if not filled:
+            break
+        known[filled] = True
+        pending = left
+    return FactorPair(D, factors.mixing_factor)
+
+
 def room_support(factors: FactorPair, model: LayerModel, rooms: np.ndarray) -> FactorPair:
     """Diagnostic (issue 14; it reads the env's rooms, which a learner does not have): each
     column of D cut to its main room (the room holding most of its mass) and the rooms next to
@@ -587,8 +638,8 @@ def room_support(factors: FactorPair, model: LayerModel, rooms: np.ndarray) -> F
     near = np.eye(n_rooms, dtype=bool)
     near[labels[graph.row], labels[graph.col]] = True
     near |= near.T
-    mass = np.zeros((n_rooms, k))
-    np.add.at(mass, labels, D)
+    onehot = sp.csr_array((np.ones(n), (labels, np.arange(n))), shape=(n_rooms, n))
+    mass = onehot @ D
     main = mass.argmax(axis=0)
     keep = near[main][:, labels].T  # (n, k): state's room next to column's main room
     cut = np.where(keep, D, 0.0)

@@ -43,6 +43,7 @@ from mlmdp_marl.online import (
     connected_support,
     copy_basis_target,
     grow_factors,
+    local_rows,
     refine_factors,
     room_support,
     subtask_basis,
@@ -519,8 +520,17 @@ class SharedTaskLibrary:
                 n_sub = factors.n_subtasks
             else:
                 n_sub = self._subtask_counts[layer]
+                before = self._factors[layer] if layer < len(self._factors) else None
                 factors = self._grown(layer, model, n_sub)
-                if layer == 0 and cfg.subtask_support == "connected" and n_sub > 0:
+                if layer == 0 and cfg.subtask_support in ("local", "local_connected"):
+                    if before is not None and before.n_subtasks:
+                        old_states, old_subtasks = before.subtask_factor.shape
+                        factors = local_rows(factors, old_states, old_subtasks, model)
+                if (
+                    layer == 0
+                    and cfg.subtask_support in ("connected", "local_connected")
+                    and n_sub > 0
+                ):
                     factors = connected_support(factors, model)
                 diagnostic_rooms = getattr(self, "_support_rooms", None)
                 if layer == 0 and diagnostic_rooms is not None and n_sub > 0:

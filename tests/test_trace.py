@@ -43,6 +43,14 @@ def test_stuck_windows_flag_a_run_that_stays_in_its_most_visited_rooms() -> None
     windows = T.stuck_windows(stuck, n_rooms, coverage_step=5_000)
     assert windows and windows[0][0] == 10_001 and windows[0][1] > 0.8
     assert not T.is_stuck(stuck, n_rooms, coverage_step=None)  # never covered: not tested
+    # a hub room that carries 2.5x its share all the time is not stuck
+    hub = np.where(rng.random(20_000) < 0.125, 0, rng.integers(1, n_rooms, size=20_000))
+    hub[:1_000] = np.arange(1_000) % n_rooms
+    assert not T.is_stuck(hub, n_rooms, coverage_step=1_000, top_fraction=0.05)
+
+
+def test_low_goal_runs() -> None:
+    assert T.low_goal_runs({"a": 100, "b": 90, "c": 20, "d": 110}) == ["c"]
 
 
 def test_late_decline_ratio() -> None:

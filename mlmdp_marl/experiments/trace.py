@@ -50,12 +50,13 @@ import numpy as np
 
 __all__ = [
     "STUCK_WINDOW",
-    "STUCK_SHARE",
+    "STUCK_FACTOR",
     "STUCK_TOP_FRACTION",
     "Trace",
     "trace_run",
     "stuck_windows",
     "is_stuck",
+    "low_goal_runs",
     "late_decline_ratio",
     "write_trace",
     "plot_trace",
@@ -64,8 +65,9 @@ __all__ = [
 
 STUCK_WINDOW = 5_000
 """Steps per window of the stuck test."""
-STUCK_SHARE = 0.2
-"""A window is stuck when more than this share of its steps is in the most-visited rooms."""
+STUCK_FACTOR = 3.0
+"""A window is stuck when its share of steps in the most-visited rooms exceeds this multiple of
+their share of the states."""
 STUCK_TOP_FRACTION = 0.1
 """The most-visited rooms: this fraction of the rooms (at least one), by visits before the window."""
 
@@ -105,6 +107,17 @@ class Trace:
     @property
     def goals(self) -> int:
         return len(self.goal_steps)
+
+    @property
+    def room_sizes(self) -> np.ndarray:
+        return np.bincount(self.rooms_of_state, minlength=self.n_rooms).astype(float)
+
+    def stuck_windows(self, **kwargs: Any) -> list[tuple[int, float]]:
+        """:func:`stuck_windows` of this run (its rooms' sizes)."""
+        return stuck_windows(
+            self.room_per_step, self.n_rooms, self.coverage_step, room_sizes=self.room_sizes,
+            **kwargs,
+        )
 
 
 def _room_max(values: np.ndarray, rooms: np.ndarray, n_rooms: int) -> np.ndarray:
@@ -343,32 +356,39 @@ def stuck_windows(
     n_rooms: int,
     coverage_step: int | None,
     *,
+    room_sizes: Sequence[float] | None = None,
     window: int = STUCK_WINDOW,
-    share: float = STUCK_SHARE,
+    factor: float = STUCK_FACTOR,
     top_fraction: float = STUCK_TOP_FRACTION,
 ) -> list[tuple[int, float]]:
     """The stuck windows of one run: (first step of the window, share of its steps spent in
     the most-visited rooms) for every window that starts after the map is covered and spends
-    more than ``share`` of its steps in the ``top_fraction`` of rooms (at least one) most
-    visited before the window began.
+    more than ``factor`` x their share of the map's states in the ``top_fraction`` of rooms
+    (at least one) with the most visits per state before the window began.
 
     A forager driven by novelty spends *less* than its share of time in the rooms it has
-    visited most; spending more than ``share`` (2x the rooms' share at the defaults) there for a
-    whole window is the anti-novelty of issue 14's stuck runs. Windows are disjoint and
-    aligned to ``coverage_step`` (the first starts at the first step after it); a partial
-    last window is not tested.
+    visited most; spending ``factor`` (3) times their share of the states there for a whole
+    window is the anti-novelty of issue 14's stuck runs (0.33-0.75 of a window in 10% of the
+    rooms on the 50- and 100-room corridors, against at most 0.13 in runs that are not stuck).
+    The issue's 2x (20% of a window in 10% of the rooms) flags every run on a small maze whose
+    rooms on the paths between dead ends carry 2.1-2.9x their share (docs/issue14.md).
+    Windows are disjoint and aligned to ``coverage_step`` (the first starts at the first step
+    after it); a partial last window is not tested. ``room_sizes``: states per room (default
+    equal rooms).
     """
     rooms = np.asarray(room_per_step, dtype=np.int64)
     if coverage_step is None:
         return []
+    sizes = np.ones(n_rooms) if room_sizes is None else np.asarray(room_sizes, dtype=float)
     top = max(1, int(round(top_fraction * n_rooms)))
     out = []
     start = int(coverage_step)
     while start + window <= rooms.size:
-        before = np.bincount(rooms[:start], minlength=n_rooms)
+        before = np.bincount(rooms[:start], minlength=n_rooms) / np.maximum(sizes, 1e-12)
         most = np.argsort(-before, kind="stable")[:top]
+        expected = sizes[most].sum() / sizes.sum()
         inside = np.isin(rooms[start : start + window], most).mean()
-        if inside > share:
+        if inside > factor * expected:
             out.append((start + 1, float(inside)))
         start += window
     return out
@@ -382,6 +402,16 @@ def is_stuck(
 ) -> bool:
     """True if the run has at least one stuck window (:func:`stuck_windows`)."""
     return bool(stuck_windows(room_per_step, n_rooms, coverage_step, **kwargs))
+
+
+def low_goal_runs(goals: Mapping[Any, float], fraction: float = 1 / 3) -> list:
+    """The runs (keys) of one condition whose goals are below ``fraction`` of the condition's
+    median over runs: the issue's run-level definition of "stuck", for Fig. 4-style tables."""
+    values = np.array(list(goals.values()), dtype=float)
+    if values.size == 0:
+        return []
+    median = float(np.median(values))
+    return [key for key, value in goals.items() if value < fraction * median]
 
 
 def late_decline_ratio(goal_steps: Sequence[int], steps: int = 50_000) -> float:
@@ -408,7 +438,7 @@ def write_trace(trace: Trace, out_dir: str) -> dict[str, str]:
         "goals": trace.goals,
         "goal_steps": trace.goal_steps,
         "coverage_step": trace.coverage_step,
-        "stuck_windows": stuck_windows(trace.room_per_step, trace.n_rooms, trace.coverage_step),
+        "stuck_windows": trace.stuck_windows(),
         "windows": trace.windows,
     }
     with open(paths["json"], "w", encoding="utf-8") as handle:
@@ -484,7 +514,7 @@ def plot_trace(trace: Trace, path: str) -> str:
     if goals.size:
         axes[0].plot(goals, trace.room_per_step[goals - 1], "r.", ms=3, label="goal")
         axes[0].legend(loc="upper right")
-    for start, _ in stuck_windows(trace.room_per_step, trace.n_rooms, trace.coverage_step):
+    for start, _ in trace.stuck_windows():
         axes[0].axvspan(start, start + STUCK_WINDOW, color="orange", alpha=0.2)
     axes[0].set_ylabel("room")
     axes[0].set_title(
@@ -547,7 +577,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     paths = write_trace(trace, args.out)
     paths["figure"] = plot_trace(trace, os.path.join(args.out, "trace.png"))
-    stuck = stuck_windows(trace.room_per_step, trace.n_rooms, trace.coverage_step)
+    stuck = trace.stuck_windows()
     print(
         json.dumps(
             {
