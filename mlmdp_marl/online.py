@@ -539,7 +539,7 @@ def connected_support(
 ) -> FactorPair:
     """Each column of D cut to one place: the connected region (in the layer's interior
     graph) of the states where it is a main subtask (D entry >= ``level`` x the row's largest)
-    that holds the column's peak, widened by
+    that holds its largest entry among them, widened by
     ``hops`` steps; every entry outside is set to 0. A row that would be all 0 takes the
     subtasks whose places are nearest to it (one more step at a time); a row no place reaches
     keeps its entries. W is unchanged. The multiplicative updates keep zeros zero, so a cut stays cut
@@ -554,8 +554,6 @@ def connected_support(
     graph = sp.csr_array(model.interior_dynamics)
     graph = sp.csr_array(((graph + graph.T) > 0).astype(np.float64))
     step = sp.csr_array(graph + sp.eye_array(n, format="csr"))
-    peaks = np.argmax(D, axis=0)
-    peak_values = D[peaks, np.arange(k)]
     row_peak = D.max(axis=1, keepdims=True)
     strong = (D >= level * row_peak) & (row_peak > 0)
     keep = np.zeros((n, k), dtype=bool)
@@ -563,8 +561,9 @@ def connected_support(
         rows = np.flatnonzero(strong[:, j])
         if rows.size == 0:
             continue
+        peak = int(np.argmax(D[rows, j]))  # its largest entry where it is a main subtask
         _, labels = connected_components(graph[rows][:, rows], directed=False)
-        own = labels[np.searchsorted(rows, peaks[j])]
+        own = labels[peak]
         keep[rows[labels == own], j] = True
     region = keep.astype(np.float64)
     for _ in range(hops):  # its soft edge
