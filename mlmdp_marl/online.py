@@ -142,6 +142,17 @@ class OnlineConfig:
             higher layers from the buffer.
         buffer_size: transitions kept for the higher-layer estimate (docs/algorithm.md,
             section 6.5); None keeps all.
+        subtask_support: "any" (a layer-0 subtask's column of D may hold mass anywhere) or
+            "connected" (after every growth and refinement each column is cut to the states
+            within ``SUPPORT_HOPS`` steps of the connected region, holding its peak, of the
+            states where it is a main subtask, :func:`connected_support`): a subtask is one place,
+            so the higher layer's dynamics (E12-E19, started from D) cannot jump between
+            distant rooms that one subtask happens to span (issue 14); "local" (a new state's
+            row of D from its known neighbours' rows, :func:`local_rows`, instead of every
+            column's mean); "local_connected" (both); "connected_access" (D itself, the
+            NMF and the memberships untouched: only the higher layer's dynamics are built from
+            the connected cut of D, so a subtask's start distribution at layer 1, E19, is one
+            place).
     """
 
     state_reward: float = -1.0
@@ -166,6 +177,7 @@ class OnlineConfig:
     partition_floor: float = 0.05
     higher_interval: int = 10
     buffer_size: int | None = None
+    subtask_support: str = "any"
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -238,6 +250,10 @@ class OnlineConfig:
             value = getattr(self, name)
             if not _is_whole(value) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+        if self.subtask_support not in SUBTASK_SUPPORTS:
+            raise ValueError(
+                f"subtask_support must be one of {SUBTASK_SUPPORTS}; got {self.subtask_support!r}"
+            )
         if self.buffer_size is not None and (
             not _is_whole(self.buffer_size) or self.buffer_size < 1
         ):
@@ -478,7 +494,10 @@ def build_higher_layer(
             them is lost, then rows renormalised). None uses every state, which is the offline
             construction exactly.
     """
-    access = access_matrix(factors, config)
+    if config.subtask_support == "connected_access" and model.layer == 0:
+        access = access_matrix(connected_support(factors, model), config)
+    else:
+        access = access_matrix(factors, config)
     interior, frontier, into_subtasks = _augmented_blocks(model, access)
     keep = None if buffer_states is None else np.unique(np.asarray(buffer_states, dtype=np.int64))
     if keep is not None:
@@ -532,6 +551,132 @@ DENSE_FLOOR = 1e-170
 
 BIRTH_BOOST = 2.0
 """Default factor on a new subtask's birth block (:func:`grow_factors`, ``birth_boost``)."""
+
+
+SUBTASK_SUPPORTS = ("any", "connected", "local", "local_connected", "connected_access")
+"""The values of ``OnlineConfig.subtask_support``."""
+SUPPORT_LEVEL = 0.5
+"""A state is in a subtask's region when its D entry is >= this fraction of the state's largest
+entry (the subtask is one of its main ones; ``connected_support``)."""
+SUPPORT_HOPS = 3
+"""Steps of the layer's graph kept around that region (the subtask's soft edge)."""
+
+
+def connected_support(
+    factors: FactorPair,
+    model: LayerModel,
+    *,
+    level: float = SUPPORT_LEVEL,
+    hops: int = SUPPORT_HOPS,
+) -> FactorPair:
+    """Each column of D cut to one place: the connected region (in the layer's interior
+    graph) of the states where it is a main subtask (D entry >= ``level`` x the row's largest)
+    that holds its largest entry among them, widened by
+    ``hops`` steps; every entry outside is set to 0. A row that would be all 0 takes the
+    subtasks whose places are nearest to it (one more step at a time); a row no place reaches
+    keeps its entries. W is unchanged. The multiplicative updates keep zeros zero, so a cut stays
+    cut until new rows (the per-column mean) are added, which the next call cuts again.
+    """
+    D = np.array(factors.subtask_factor, dtype=np.float64)
+    n, k = D.shape
+    if k == 0 or n == 0:
+        return factors
+    from scipy.sparse.csgraph import connected_components
+
+    graph = sp.csr_array(model.interior_dynamics)
+    graph = sp.csr_array(((graph + graph.T) > 0).astype(np.float64))
+    step = sp.csr_array(graph + sp.eye_array(n, format="csr"))
+    row_peak = D.max(axis=1, keepdims=True)
+    strong = (D >= level * row_peak) & (row_peak > 0)
+    keep = np.zeros((n, k), dtype=bool)
+    for j in range(k):
+        rows = np.flatnonzero(strong[:, j])
+        if rows.size == 0:
+            continue
+        peak = int(np.argmax(D[rows, j]))  # its largest entry where it is a main subtask
+        _, labels = connected_components(graph[rows][:, rows], directed=False)
+        own = labels[peak]
+        keep[rows[labels == own], j] = True
+    region = keep.astype(np.float64)
+    for _ in range(hops):  # its soft edge
+        region = step @ region
+    keep = region > 0
+    cut = np.where(keep, D, 0.0)
+    empty = ~np.any(cut > 0, axis=1)
+    while np.any(empty):  # a state in no subtask's place joins the places nearest to it
+        region = step @ region
+        grown = (region > 0) & empty[:, None]
+        if not np.any(grown & (D > 0)):
+            break
+        cut = np.where(grown, D, cut)
+        empty = ~np.any(cut > 0, axis=1)
+    cut[empty] = D[empty]
+    return FactorPair(cut, factors.mixing_factor)
+
+
+def local_rows(
+    factors: FactorPair, old_states: int, old_subtasks: int, model: LayerModel
+) -> FactorPair:
+    """New state rows of D (rows ``old_states`` on) from their neighbours, not the column means.
+
+    The mean rule (:func:`grow_factors`) puts a newly seen state into every subtask at its
+    average level, also subtasks far away; the multiplicative updates keep what they are
+    given, so a subtask can keep a lobe in a distant room for good (issue 14: one subtask in
+    rooms 0, 1 and 26 of 50). Here a new row's entries in the old subtasks are the mean of its
+    already-known neighbours' rows in the layer's interior graph (new states reached only
+    through other new states in the order they are reached); a new row no known state reaches
+    keeps the mean rule. Entries in new subtask columns (their birth seeding) are unchanged.
+    """
+    D = np.array(factors.subtask_factor, dtype=np.float64)
+    n = D.shape[0]
+    if old_states >= n or old_subtasks == 0:
+        return factors
+    graph = sp.csr_array(model.interior_dynamics)
+    graph = sp.csr_array(((graph + graph.T) > 0).astype(np.float64))
+    indptr, indices = graph.indptr, graph.indices
+    known = np.zeros(n, dtype=bool)
+    known[:old_states] = True
+    pending = list(range(old_states, n))
+    while pending:
+        left = []
+        filled = []
+        for r in pending:
+            nbrs = indices[indptr[r] : indptr[r + 1]]
+            nbrs = nbrs[known[nbrs] & (nbrs != r)]
+            if nbrs.size:
+                D[r, :old_subtasks] = D[nbrs, :old_subtasks].mean(axis=0)
+                filled.append(r)
+            else:
+                left.append(r)
+        if not filled:
+            break
+        known[filled] = True
+        pending = left
+    return FactorPair(D, factors.mixing_factor)
+
+
+def room_support(factors: FactorPair, model: LayerModel, rooms: np.ndarray) -> FactorPair:
+    """Diagnostic (issue 14; it reads the env's rooms, which a learner does not have): each
+    column of D cut to its main room (the room holding most of its mass) and the rooms next to
+    it; a row left all 0 keeps its entries. ``rooms``: the room of every global state."""
+    D = np.array(factors.subtask_factor, dtype=np.float64)
+    n, k = D.shape
+    if k == 0 or n == 0:
+        return factors
+    labels = np.asarray(rooms)[model.states]
+    n_rooms = int(labels.max()) + 1
+    graph = sp.coo_array(model.interior_dynamics)
+    near = np.eye(n_rooms, dtype=bool)
+    near[labels[graph.row], labels[graph.col]] = True
+    near |= near.T
+    onehot = sp.csr_array((np.ones(n), (labels, np.arange(n))), shape=(n_rooms, n))
+    mass = onehot @ D
+    main = mass.argmax(axis=0)
+    keep = near[main][:, labels].T  # (n, k): state's room next to column's main room
+    cut = np.where(keep, D, 0.0)
+    empty = ~np.any(cut > 0, axis=1)
+    cut[empty] = D[empty]
+    return FactorPair(cut, factors.mixing_factor)
 
 
 def grow_factors(
