@@ -6,6 +6,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 
 from mlmdp_marl.experiments import trace as T
 from mlmdp_marl.online import FactorPair, OnlineConfig, connected_support
@@ -66,3 +67,18 @@ def test_connected_support_cuts_a_column_to_one_place() -> None:
     assert np.all(cut[0:5, 0] > 0) and np.all(cut[25:30, 0] == 0)  # the far lobe is gone
     assert np.all(cut[0:8, 0] > 0) and np.all(cut[8:30, 0] == 0)  # the edge: 3 steps
     assert np.all(cut.sum(axis=1) > 0)  # every state keeps a subtask
+
+
+def test_the_trace_command_writes_its_files_and_refuses_bad_input(tmp_path, capsys) -> None:
+    from mlmdp_marl.experiments.cli import main
+
+    out = tmp_path / "trace"
+    assert (
+        main(["trace", "--rooms", "3", "--steps", "400", "--window", "200", "--out", str(out)]) == 0
+    )
+    for name in ("trace.json", "windows.csv", "steps.csv", "trace.png"):
+        assert (out / name).is_file()
+    with pytest.raises(SystemExit) as stop:
+        main(["trace", "--steps", "-5", "--out", str(out)])
+    assert stop.value.code == 2
+    assert "--steps: expected a positive integer; got '-5'" in capsys.readouterr().err

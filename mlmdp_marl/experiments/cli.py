@@ -297,6 +297,15 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argument
     for subparser in experiment_parsers.values():
         add_common_arguments(subparser)
 
+    commands.add_parser(
+        "trace",
+        help="trace one lone hierarchical forager: what its policy reads, per step window",
+        description="Run one lone hierarchical forager and record, per step window, its room, "
+        "the room layer's desirability, the composed weights, z along the corridor, the higher "
+        "layer's transitions near it and where its policy points (mlmdp_marl.experiments.trace; "
+        "mlmdp-marl trace --help for its options).",
+        add_help=False,
+    )
     plot = commands.add_parser(
         "plot",
         help="redraw the figures of a results directory",
@@ -324,6 +333,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     before any run starts.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["trace"]:  # its own options (mlmdp_marl.experiments.trace.main)
+        from mlmdp_marl.experiments import trace
+
+        return trace.main(argv[1:], prog=f"{PROGRAM} trace")
     parser, experiment_parsers = build_parser()
     name = _experiment_named(argv)
     experiment = None
