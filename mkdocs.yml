@@ -27,6 +27,7 @@ nav:
   - The algorithm: algorithm.md
   - Decisions: DECISIONS.md
   - Results: RESULTS.md
+  - Stuck foragers (issue 14): issue14.md
   - Q-learning baselines: RESULTS_baselines.md
   - MATLAB comparison: matlab_comparison.md
   - API reference:
