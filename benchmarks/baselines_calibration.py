@@ -39,6 +39,7 @@ from envs import GridLayout, grid_foraging_v0, rooms_foraging_v0  # noqa: E402
 from mlmdp_marl.agents.qlearning import QLearningForager  # noqa: E402
 from mlmdp_marl.agents.random_walker import RandomWalker  # noqa: E402
 from mlmdp_marl.agents.sweeper import SweeperForager  # noqa: E402
+from mlmdp_marl.experiments.layouts import rooms_grid_map  # noqa: E402
 from mlmdp_marl.experiments.loop import play  # noqa: E402
 
 STEPS = 50_000
@@ -51,25 +52,6 @@ COUNT_GRID = [
 AGENT = "forager_0"
 
 
-def rooms_grid_map(n_rows: int, n_cols: int, room_size: int = 5) -> str:
-    """A 2D grid of square rooms, each joined to its 4-neighbours by a door mid-wall."""
-    period = room_size + 1
-    middle = room_size // 2
-    lines = []
-    for row in range(n_rows * period - 1):
-        chars = []
-        for col in range(n_cols * period - 1):
-            wall_row, wall_col = row % period == room_size, col % period == room_size
-            if wall_row and wall_col:
-                chars.append("#")
-            elif wall_row:
-                chars.append("D" if col % period == middle else "#")
-            elif wall_col:
-                chars.append("D" if row % period == middle else "#")
-            else:
-                chars.append("S" if (row, col) == (middle, middle) else ".")
-        lines.append("".join(chars))
-    return "\n".join(lines)
 
 
 class CorridorShuttle:

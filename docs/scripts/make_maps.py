@@ -28,23 +28,7 @@ MAPS = ROOT / "docs" / "maps"
 sys.path.insert(0, str(ROOT))
 
 from envs.layout import GridLayout  # noqa: E402
-
-
-def rooms_grid(n_rows: int, n_cols: int, size: int) -> str:
-    """``n_rows`` x ``n_cols`` square rooms of ``size`` cells, one door per shared wall."""
-    height, width = n_rows * (size + 1) - 1, n_cols * (size + 1) - 1
-    grid = np.full((height, width), "#")
-    middle = size // 2
-    for r in range(n_rows):
-        for c in range(n_cols):
-            top, left = r * (size + 1), c * (size + 1)
-            grid[top : top + size, left : left + size] = "."
-            if c + 1 < n_cols:
-                grid[top + middle, left + size] = "D"
-            if r + 1 < n_rows:
-                grid[top + size, left + middle] = "D"
-    grid[middle, middle] = "S"
-    return "\n".join("".join(row) for row in grid)
+from mlmdp_marl.experiments.layouts import rooms_grid_map  # noqa: E402
 
 
 def _partition(rng, top, left, height, width, low, high, out) -> None:
@@ -133,7 +117,7 @@ def irregular_world(seed: int = 20261219, height: int = 41, width: int = 61) -> 
 
 
 MAKERS = {
-    "rooms_grid_10x10.txt": lambda: rooms_grid(10, 10, 3),
+    "rooms_grid_10x10.txt": lambda: rooms_grid_map(10, 10, 3),
     "irregular_world.txt": irregular_world,
 }
 
