@@ -52,8 +52,6 @@ COUNT_GRID = [
 AGENT = "forager_0"
 
 
-
-
 class CorridorShuttle:
     """Our first design's sweeper, literally, for the corridor of rooms only (a cross-check).
 
