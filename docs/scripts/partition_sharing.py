@@ -24,9 +24,7 @@ import time
 
 import numpy as np
 
-from mlmdp_marl.experiments.episodes import make_env, make_foragers
-from mlmdp_marl.experiments.loop import step_loop
-from mlmdp_marl.experiments.subtask_quality import library_quality
+from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
 from mlmdp_marl.online import OnlineConfig
 
 CHECKPOINTS = (1000, 5000, 10_000, 20_000, 50_000)
@@ -36,31 +34,26 @@ def one_run(layout, rooms_n, agents, steps, seed, rule, library, extra):
     env = make_env(n_agents=agents, max_cycles=steps, n_rooms=rooms_n, layout=layout)
     config = dataclasses.replace(OnlineConfig(subtask_partition=rule), **extra)
     foragers, libraries = make_foragers("online", env, seed, config=config, library=library)
-    base = env.unwrapped
-    passive = base.passive_dynamics()
-    rooms = np.array([base.layout.room_of(s) for s in range(base.layout.n_states)])
     marks = [c for c in CHECKPOINTS if c <= steps]
-    quality = {}
-    distinct = {id(lib): lib for lib in libraries.values() if lib is not None}
-
-    def after(step, *args):
-        if step in marks:
-            rows = [library_quality(lib, passive, rooms) for lib in distinct.values()]
-            quality[step] = {key: float(np.nanmean([r[key] for r in rows])) for key in rows[0]}
-
-    record = step_loop(
+    result = play_foragers(
         env,
         foragers,
         libraries,
         seed=int(seed),
         steps=int(steps),
-        join_at=None,
-        after_step=after,
-        n_states=base.layout.n_states,
+        checkpoints=marks,
+        subtask_quality=True,
     )
-    goals = {
-        a: np.searchsorted(record.goal_steps[a], marks, side="right").tolist() for a in foragers
+    # every library has as many members here (one shared, or one each), so the mean over the
+    # foragers is the mean over the run's libraries
+    quality = {
+        step: {
+            key: float(np.nanmean([result.quality[a][i][key] for a in foragers]))
+            for key in result.quality[next(iter(foragers))][i]
+        }
+        for i, step in enumerate(marks)
     }
+    goals = {a: [int(g) for g in result.goals_at[a]] for a in foragers}
     return {"checkpoints": marks, "goals": goals, "quality": quality}
 
 
