@@ -81,4 +81,4 @@ def test_the_trace_command_writes_its_files_and_refuses_bad_input(tmp_path, caps
     with pytest.raises(SystemExit) as stop:
         main(["trace", "--steps", "-5", "--out", str(out)])
     assert stop.value.code == 2
-    assert "--steps: expected a positive integer; got '-5'" in capsys.readouterr().err
+    assert "--steps: expected a positive integer; got -5" in capsys.readouterr().err

@@ -187,6 +187,28 @@ def positive_int(text: str) -> int:
     return value
 
 
+def add_rooms_argument(parser: argparse.ArgumentParser) -> None:
+    """``--rooms N``: the corridor's rooms, for experiments that also take ``--layout``."""
+    parser.add_argument(
+        "--rooms",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="rooms in the corridor of 5 x 5 rooms (default 20; not with --layout)",
+    )
+
+
+def corridor_rooms(args: argparse.Namespace) -> int:
+    """The rooms of the corridor ``args`` asks for (20 by default); a UsageError when
+    ``--rooms`` comes with ``--layout``, whose map has rooms of its own."""
+    if args.layout is not None and args.rooms is not None:
+        raise UsageError(
+            "argument --rooms: expected no --rooms with --layout (the layout has its own "
+            f"rooms); got --rooms {args.rooms} --layout {args.layout}"
+        )
+    return 20 if args.rooms is None else args.rooms
+
+
 def nonnegative_int(text: str) -> int:
     """argparse type: an int >= 0."""
     try:

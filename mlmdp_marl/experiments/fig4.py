@@ -29,6 +29,8 @@ from mlmdp_marl.agents import split_settings
 from mlmdp_marl.experiments.ablations import reveal_map, room_labels
 from mlmdp_marl.experiments.cli import (
     UsageError,
+    add_rooms_argument,
+    corridor_rooms,
     draw_figures,
     env_refused,
     positive_int,
@@ -103,13 +105,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="steps per run (default 50000; 2000 with --quick)",
     )
-    parser.add_argument(
-        "--rooms",
-        type=positive_int,
-        default=None,
-        metavar="N",
-        help="rooms in the corridor of 5 x 5 rooms (default 20; not with --layout)",
-    )
+    add_rooms_argument(parser)
     parser.add_argument(
         "--conditions",
         default=",".join(CONDITIONS),
@@ -171,12 +167,7 @@ def run(args: argparse.Namespace) -> int:
             "argument --conditions: expected a comma-separated subset of "
             f"{', '.join(every)}; got {args.conditions!r}"
         )
-    if args.layout is not None and args.rooms is not None:
-        raise UsageError(
-            "argument --rooms: expected no --rooms with --layout (the layout has its own "
-            f"rooms); got --rooms {args.rooms} --layout {args.layout}"
-        )
-    n_rooms = 20 if args.rooms is None else args.rooms
+    n_rooms = corridor_rooms(args)
     try:  # the env refuses what it cannot be made with, here rather than in every worker
         make_env(n_agents=1, max_cycles=steps, n_rooms=n_rooms, layout=args.layout)
     except (TypeError, ValueError) as error:

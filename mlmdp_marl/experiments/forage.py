@@ -19,6 +19,8 @@ import numpy as np
 from mlmdp_marl.agents import ForagerConfig, split_settings
 from mlmdp_marl.experiments.cli import (
     UsageError,
+    add_rooms_argument,
+    corridor_rooms,
     draw_figures,
     env_refused,
     note,
@@ -64,13 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="steps per run (default 5000; 1000 with --quick; with --newcomer at least "
         f"STEP + {NEWCOMER_WINDOW})",
     )
-    parser.add_argument(
-        "--rooms",
-        type=positive_int,
-        default=None,
-        metavar="N",
-        help="rooms in the corridor of 5 x 5 rooms (default 20; not with --layout)",
-    )
+    add_rooms_argument(parser)
     parser.add_argument("--kind", default="online", choices=AGENT_KINDS[:4], help=KIND_HELP)
     parser.add_argument(
         "--library",
@@ -206,12 +202,7 @@ def run(args: argparse.Namespace) -> int:
     runs = resolve_runs(args, default=4, quick=2)
     steps = args.steps if args.steps is not None else (1000 if args.quick else 5000)
     library = args.library or "both"
-    if args.layout is not None and args.rooms is not None:
-        raise UsageError(
-            "argument --rooms: expected no --rooms with --layout (the layout has its own "
-            f"rooms); got --rooms {args.rooms} --layout {args.layout}"
-        )
-    n_rooms = 20 if args.rooms is None else args.rooms
+    n_rooms = corridor_rooms(args)
     if args.newcomer is not None:
         needed = args.newcomer + NEWCOMER_WINDOW
         if args.library not in (None, "both"):

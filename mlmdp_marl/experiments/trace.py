@@ -534,35 +534,17 @@ def plot_trace(trace: Trace, path: str) -> str:
     return path
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer; got {text!r}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0; got {text!r}")
-    return value
-
-
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     """``mlmdp-marl trace`` (or ``python -m mlmdp_marl.experiments.trace``): trace one run,
     write CSV/JSON and a figure into ``--out``; print goals, coverage and stuck windows."""
+    from mlmdp_marl.experiments.cli import nonnegative_int, positive_int
+
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    parser.add_argument("--rooms", type=_positive, default=50, help="corridor rooms (50)")
+    parser.add_argument("--rooms", type=positive_int, default=50, help="corridor rooms (50)")
     parser.add_argument("--layout", default=None, help="a text-map file instead of --rooms")
-    parser.add_argument("--seed", type=_seed, default=1000, help="env and forager seed (1000)")
-    parser.add_argument("--steps", type=_positive, default=20_000, help="steps (20000)")
-    parser.add_argument("--window", type=_positive, default=500, help="steps per window (500)")
+    parser.add_argument("--seed", type=nonnegative_int, default=1000, help="env and forager seed")
+    parser.add_argument("--steps", type=positive_int, default=20_000, help="steps (20000)")
+    parser.add_argument("--window", type=positive_int, default=500, help="steps per window (500)")
     parser.add_argument("--settings", default="{}", help="JSON of flat settings")
     parser.add_argument("--out", required=True, help="the output directory")
     args = parser.parse_args(argv)
