@@ -683,13 +683,18 @@ def validate_content(
         raise fields.fail(
             "nmf_memo", f"{n_genesis} entries of None or a memo", str(error)
         ) from None
+
     # the birth rule's state
-    visited = header.get("visited", {})
-    if not isinstance(visited, dict):
-        raise fields.fail("visited", "a dict of forager -> states", _short(visited))
-    fields.names("visited", list(visited), allowed=full, who="full members")
-    for agent, states in visited.items():
-        fields.state_list(f"visited[{agent!r}]", states, n)
+    def forager_states(name: str) -> None:
+        """``header[name]``: a dict of full member -> state list."""
+        value = header.get(name, {})
+        if not isinstance(value, dict):
+            raise fields.fail(name, "a dict of forager -> states", _short(value))
+        fields.names(name, list(value), allowed=full, who="full members")
+        for agent, states in value.items():
+            fields.state_list(f"{name}[{agent!r}]", states, n)
+
+    forager_states("visited")
     block_rule = config.birth_scope in ("creator", "creator_block", "forager", "visits")
     births = header.get("birth_states", [])
     if not isinstance(births, list) or (
@@ -699,12 +704,7 @@ def validate_content(
         raise fields.fail("birth_states", expected, _length(births))
     for index, block in enumerate(births):
         fields.state_list(f"birth_states[{index}]", block, n)
-    recent = header.get("forager_new", {})
-    if not isinstance(recent, dict):
-        raise fields.fail("forager_new", "a dict of forager -> states", _short(recent))
-    fields.names("forager_new", list(recent), allowed=full, who="full members")
-    for agent, states in recent.items():
-        fields.state_list(f"forager_new[{agent!r}]", states, n)
+    forager_states("forager_new")
     block = header.get("block_found", [])
     if not isinstance(block, list) or not all(
         isinstance(pair, list) and len(pair) == 2 for pair in block
