@@ -82,3 +82,35 @@ def test_the_trace_command_writes_its_files_and_refuses_bad_input(tmp_path, caps
         main(["trace", "--steps", "-5", "--out", str(out)])
     assert stop.value.code == 2
     assert "--steps: expected a positive integer; got -5" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--layout", "no-such-map.txt"], "--layout: expected a map file; got 'no-such-map.txt'"),
+        (["--settings", "{not json"], "--settings: expected JSON; got '{not json'"),
+        (["--seed", "-1"], "--seed: expected a non-negative integer; got -1"),
+    ],
+)
+def test_the_trace_command_refuses_bad_options_in_one_line(tmp_path, capsys, extra, message):
+    from mlmdp_marl.experiments.cli import main
+
+    out = tmp_path / "trace"
+    with pytest.raises(SystemExit) as stop:
+        main(["trace", "--steps", "100", "--out", str(out), *extra])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()  # nothing written
+
+
+def test_the_trace_command_refuses_an_out_that_is_a_file(tmp_path, capsys):
+    from mlmdp_marl.experiments.cli import main
+
+    taken = tmp_path / "taken"
+    taken.write_text("x")
+    with pytest.raises(SystemExit) as stop:
+        main(["trace", "--steps", "100", "--out", str(taken)])
+    assert stop.value.code == 2
+    assert "--out: expected a directory" in capsys.readouterr().err
+    assert taken.read_text() == "x"
