@@ -138,7 +138,12 @@ def _composes(view: object) -> bool:
     return len(view.layers) >= 2 and view.n_subtasks(0) >= 2
 
 
-def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Sequence[int]):
+def recompose(
+    view: object,
+    foragers: Sequence[HierarchicalForager],
+    states: Sequence[int],
+    tables: Sequence[object] | None = None,
+):
     """Recompose the tasks of foragers of one condition and config reading ``view``.
 
     Every forager's row is computed independently by the same kernels, so a forager's result
@@ -149,6 +154,8 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
         view: the library view they all read.
         foragers: K foragers, all with one condition and one config.
         states: (K,) their current base states (global ids).
+        tables: their states' :func:`~mlmdp_marl.agents.tables.state_table` at ``view``, when
+            the caller has them (else looked up).
 
     Raises:
         ValueError: foragers of different conditions or configs.
@@ -169,38 +176,48 @@ def recompose(view: object, foragers: Sequence[HierarchicalForager], states: Seq
             forager._full_z = None
             forager._scale = 1.0
         return
+    if tables is None:
+        tables = [state_table(view, state) for state in states]
     base = view.layers[0]
-    sources = [f._count_source(view) for f in foragers]
-    counts = (np.stack(sources) if len(sources) > 1 else sources[0][None])[:, base.states]
-    here = view.local_index[np.asarray(states, dtype=np.int64)].astype(np.int64, copy=False)
+    if len(foragers) == 1:
+        counts = first._count_source(view)[base.states][None]
+        here = np.array([tables[0].here], dtype=np.int64)
+        slots = np.array([max(tables[0].slot, 0)], dtype=np.int64)
+    else:
+        counts = np.stack([f._count_source(view) for f in foragers])[:, base.states]
+        here = np.array([table.here for table in tables], dtype=np.int64)
+        slots = np.array([max(table.slot, 0) for table in tables], dtype=np.int64)
     beta = base_sharpness(first.condition, first.config)
     factor = _NO_FACTOR
     if composes_weights(first.condition, first.config) and _composes(view):
         factor = higher_desirabilities(view, counts, here, first.config)[0]
-    inside = here >= 0
-    basis = basis_rows(base)
-    slots = np.zeros(len(foragers), dtype=np.int64)
-    if inside.any():
-        slots[inside] = basis.slots_of(here[inside])
     membership0 = kernel_inputs(view)[4]
     log_w, offsets, weights, scales, far = base_tasks(
-        counts, factor, here, basis.store, slots, base.frontier_desirability, membership0, beta
+        counts,
+        factor,
+        here,
+        basis_rows(base).store,
+        slots,
+        base.frontier_desirability,
+        membership0,
+        beta,
     )
-    for k in np.flatnonzero(far):  # the desirable copies may be beyond the rows' range
-        spot = int(here[k])
-        log_w[k], scales[k] = range_scaled(
-            log_w[k],
-            _solved_z_here(base, spot, log_w[k]),
-            near_max(membership0, log_w[k], spot),
-        )
-        row_offsets, row_weights = task_weights(log_w[k : k + 1], counts[k : k + 1], beta)
-        offsets[k], weights[k] = row_offsets[0], row_weights[0]
+    if far.any():
+        for k in np.flatnonzero(far):  # the desirable copies may be beyond the rows' range
+            spot = int(here[k])
+            log_w[k], scales[k] = range_scaled(
+                log_w[k],
+                _solved_z_here(base, spot, log_w[k]),
+                near_max(membership0, log_w[k], spot),
+            )
+            row_offsets, row_weights = task_weights(log_w[k : k + 1], counts[k : k + 1], beta)
+            offsets[k], weights[k] = row_offsets[0], row_weights[0]
+    moves = first._beta > 0.0 and not first._shared  # a visit moves a weight (own counts)
     for k, forager in enumerate(foragers):  # nothing is changed before this line
         _composed(forager, view, states[k])
         forager._offsets = offsets[k]
         forager._weights = weights[k]
-        # a visit moves a weight between recompositions (own counts, base novelty)
-        forager._moves_weights = forager._beta > 0.0 and not forager._shared
+        forager._moves_weights = moves
         forager._scale = float(scales[k])
         forager._far = bool(far[k])  # z solved whole (when next read), not from rows
         forager._full_z = None
@@ -309,7 +326,7 @@ class HierarchicalForager:
         if self._passive:
             return table.actions[draw_index(table.probs, self.rng.random())]
         if view.version != self._version or self._since_refresh >= self._interval:
-            recompose(view, [self], [state])
+            recompose(view, [self], [state], [table])
         elif self._shared and self._weights.size:
             self._follow_shared_counts(view)
         if self._mixture:

@@ -104,6 +104,7 @@ class StateTable:
             store, -1 for the frontier; local: (r,) their local indices (-1 likewise);
         frontier: (r,) z_frontier at the next states (0 for the frontier itself).
         here: the state's own local index (-1: not modelled).
+        slot: the state's own row in the :class:`BasisRows` store (-1: not modelled).
     """
 
     targets: np.ndarray
@@ -113,6 +114,7 @@ class StateTable:
     local: np.ndarray
     frontier: np.ndarray
     here: int
+    slot: int
 
 
 def state_table(view: object, state: int) -> StateTable:
@@ -123,11 +125,17 @@ def state_table(view: object, state: int) -> StateTable:
     if table is None:
         targets = view.neighbours[state]
         local = np.asarray(view.local_index[targets])
+        here = int(view.local_index[state])
         slots = np.full(targets.size, -1, dtype=np.int64)
         frontier = np.zeros(targets.size)
+        slot = -1
         modelled = local >= 0
-        if layers and modelled.any():
-            slots[modelled] = basis_rows(layers[0]).slots_of(local[modelled])
+        if layers and (here >= 0 or modelled.any()):
+            # the next states' rows and the state's own (read when recomposing) in one solve
+            wanted = np.append(local[modelled], here) if here >= 0 else local[modelled]
+            found = basis_rows(layers[0]).slots_of(wanted)
+            slots[modelled] = found[: int(modelled.sum())]
+            slot = int(found[-1]) if here >= 0 else -1
             frontier[modelled] = layers[0].frontier_desirability[local[modelled]]
         table = StateTable(
             targets,
@@ -136,7 +144,8 @@ def state_table(view: object, state: int) -> StateTable:
             slots,
             np.ascontiguousarray(local, dtype=np.int64),
             frontier,
-            int(view.local_index[state]),
+            here,
+            slot,
         )
         if cache is not None:
             cache[state] = table
