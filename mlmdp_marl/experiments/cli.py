@@ -61,6 +61,7 @@ from mlmdp_marl.experiments.runner import (
     spawn_seeds,
 )
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
+from mlmdp_marl.online import SUBTASK_PARTITIONS
 
 __all__ = [
     "EXPERIMENTS",
@@ -195,6 +196,17 @@ def add_rooms_argument(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="N",
         help="rooms in the corridor of 5 x 5 rooms (default 20; not with --layout)",
+    )
+
+
+def add_partition_argument(parser: argparse.ArgumentParser) -> None:
+    """``--subtask-partition RULE``: OnlineConfig.subtask_partition of the LMDP libraries."""
+    parser.add_argument(
+        "--subtask-partition",
+        default="none",
+        choices=SUBTASK_PARTITIONS,
+        help="seed the subtask factors on a partition of the known map (OnlineConfig."
+        "subtask_partition; none)",
     )
 
 

@@ -29,6 +29,7 @@ from mlmdp_marl.agents import split_settings
 from mlmdp_marl.experiments.ablations import reveal_map, room_labels
 from mlmdp_marl.experiments.cli import (
     UsageError,
+    add_partition_argument,
     add_rooms_argument,
     corridor_rooms,
     draw_figures,
@@ -97,6 +98,10 @@ ABLATIONS: dict[str, dict[str, Any]] = {
 """Conditions run only when named in ``--conditions`` (issue 5's ablations)."""
 
 
+LMDP_KINDS = ("online", "explore", "hier", "passive")
+"""The conditions' kinds whose foragers read a task library."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--steps",
@@ -106,6 +111,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="steps per run (default 50000; 2000 with --quick)",
     )
     add_rooms_argument(parser)
+    add_partition_argument(parser)
     parser.add_argument(
         "--conditions",
         default=",".join(CONDITIONS),
@@ -173,6 +179,13 @@ def run(args: argparse.Namespace) -> int:
     except (TypeError, ValueError) as error:
         raise UsageError(env_refused(args, error)) from None
     conditions = {name: every[name] for name in dict.fromkeys(chosen)}
+    if args.subtask_partition != "none":  # the LMDP libraries' subtasks seeded on a partition
+        conditions = {
+            name: {**c, "config": {**c["config"], "subtask_partition": args.subtask_partition}}
+            if c["kind"] in LMDP_KINDS
+            else c
+            for name, c in conditions.items()
+        }
     single = single_run_note(args, runs)
     params = {"steps": steps, "n_rooms": n_rooms, "layout": args.layout}
     specs = make_specs("fig4", conditions, spawn_seeds(args.seed, runs), params=params)
@@ -182,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
             "forager": pair[1].to_dict(),
         }
         for name, c in conditions.items()
-        if c["kind"] in ("online", "explore", "hier", "passive")
+        if c["kind"] in LMDP_KINDS
     }
     rows, manifest = record_sweep(
         args,

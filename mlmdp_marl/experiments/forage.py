@@ -19,6 +19,7 @@ import numpy as np
 from mlmdp_marl.agents import ForagerConfig, split_settings
 from mlmdp_marl.experiments.cli import (
     UsageError,
+    add_partition_argument,
     add_rooms_argument,
     corridor_rooms,
     draw_figures,
@@ -39,7 +40,7 @@ from mlmdp_marl.experiments.episodes import (
 )
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
-from mlmdp_marl.online import BIRTH_SCOPES, SUBTASK_PARTITIONS, OnlineConfig
+from mlmdp_marl.online import BIRTH_SCOPES, OnlineConfig
 
 __all__ = ["add_arguments", "forage_job", "plot_results", "run"]
 
@@ -108,13 +109,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "creator's share of the block), forager (each forager's own k^0 discoveries), visits "
         "(each forager's own first visits, known to the library or not)",
     )
-    parser.add_argument(
-        "--subtask-partition",
-        default="none",
-        choices=SUBTASK_PARTITIONS,
-        help="seed the subtask factors on a partition of the known map (OnlineConfig."
-        "subtask_partition; none)",
-    )
+    add_partition_argument(parser)
     parser.add_argument("--no-sweeper", action="store_true", help="skip the sweeper reference")
     parser.add_argument(
         "--newcomer",
