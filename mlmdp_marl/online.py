@@ -655,30 +655,6 @@ def local_rows(
     return FactorPair(D, factors.mixing_factor)
 
 
-def room_support(factors: FactorPair, model: LayerModel, rooms: np.ndarray) -> FactorPair:
-    """Diagnostic (issue 14; it reads the env's rooms, which a learner does not have): each
-    column of D cut to its main room (the room holding most of its mass) and the rooms next to
-    it; a row left all 0 keeps its entries. ``rooms``: the room of every global state."""
-    D = np.array(factors.subtask_factor, dtype=np.float64)
-    n, k = D.shape
-    if k == 0 or n == 0:
-        return factors
-    labels = np.asarray(rooms)[model.states]
-    n_rooms = int(labels.max()) + 1
-    graph = sp.coo_array(model.interior_dynamics)
-    near = np.eye(n_rooms, dtype=bool)
-    near[labels[graph.row], labels[graph.col]] = True
-    near |= near.T
-    onehot = sp.csr_array((np.ones(n), (labels, np.arange(n))), shape=(n_rooms, n))
-    mass = onehot @ D
-    main = mass.argmax(axis=0)
-    keep = near[main][:, labels].T  # (n, k): state's room next to column's main room
-    cut = np.where(keep, D, 0.0)
-    empty = ~np.any(cut > 0, axis=1)
-    cut[empty] = D[empty]
-    return FactorPair(cut, factors.mixing_factor)
-
-
 def grow_factors(
     factors: FactorPair | None,
     n_states: int,

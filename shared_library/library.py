@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
+from collections.abc import Callable
 from math import isfinite as _isfinite
 
 import numpy as np
@@ -45,7 +46,6 @@ from mlmdp_marl.online import (
     grow_factors,
     local_rows,
     refine_factors,
-    room_support,
     subtask_basis,
 )
 from mlmdp_marl.policies import column_normalised, row_normalised
@@ -107,6 +107,7 @@ class SharedTaskLibrary:
         self._agents: list[str] = []
         self._map_only: set[str] = set()  # members whose records teach the map only
         self.forager_configs: dict = {}  # member -> ForagerConfig, as saved (metadata only)
+        self._factor_filters: tuple = ()  # diagnostics (add_factor_filter); never saved
         self._reset_state()
         for agent in agents:
             self.join(agent)
@@ -461,6 +462,21 @@ class SharedTaskLibrary:
         built = factors.n_subtasks if factors is not None else 0
         return bool(self._subtask_counts) and self._subtask_counts[0] > built
 
+    def add_factor_filter(self, rule: Callable[[FactorPair, LayerModel], FactorPair]) -> None:
+        """A diagnostic: ``rule(factors, model)`` rewrites the layer-0 factors after every
+        growth, before the layers above are built (e.g. the room cut of docs/issue14.md,
+        :func:`mlmdp_marl.experiments.ablations.room_support`, which reads the env's rooms).
+
+        Rules apply in the order added. A library with a filter cannot be saved (a rule is
+        code, not data), so :meth:`save` refuses it.
+
+        Raises:
+            TypeError: ``rule`` is not callable.
+        """
+        if not callable(rule):
+            raise TypeError(f"rule must be callable (factors, model) -> factors; got {rule!r}")
+        self._factor_filters = (*self._factor_filters, rule)
+
     # ----------------------------------------------------------------- updates
     def _rebuild(self) -> bool:
         """The base layer over every seen state, then the factors and the layers above."""
@@ -552,9 +568,9 @@ class SharedTaskLibrary:
                     and n_sub > 0
                 ):
                     factors = connected_support(factors, model)
-                diagnostic_rooms = getattr(self, "_support_rooms", None)
-                if layer == 0 and diagnostic_rooms is not None and n_sub > 0:
-                    factors = room_support(factors, model, diagnostic_rooms)  # issue 14
+                if layer == 0 and n_sub > 0:
+                    for rule in self._factor_filters:
+                        factors = rule(factors, model)
                 self._factors[layer] = factors
                 if n_sub < 1:
                     break

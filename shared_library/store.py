@@ -101,12 +101,18 @@ def save(
     """Write ``library`` to ``path`` atomically (see the module docstring for the layout).
 
     Raises:
-        ValueError: records are pending (``commit()`` them first), or ``forager_configs``
-            names a forager that is not a member.
+        ValueError: records are pending (``commit()`` them first), the library has a
+            diagnostic factor filter, or ``forager_configs`` names a forager that is not a
+            member.
         TypeError: a ``forager_configs`` value that is not a ForagerConfig.
     """
     if library._pending:
         raise ValueError("commit() the pending records before save()")
+    if library._factor_filters:
+        raise ValueError(
+            "a library with diagnostic factor filters (add_factor_filter) cannot be saved: a "
+            "rule is code, not data; save one without them"
+        )
     configs = dict(library.forager_configs if forager_configs is None else forager_configs)
     for agent, config in configs.items():
         if agent not in library._agents:

@@ -36,10 +36,11 @@ def main():
     tag = sys.argv[6] if len(sys.argv) > 6 else ""
     configure = None
     if tag.startswith("rooms"):  # the diagnostic intervention: subtasks cut to their room +- 1
-        from mlmdp_marl.experiments.ablations import room_labels
+        from mlmdp_marl.experiments.ablations import room_labels, room_support
 
         def configure(env, forager, library):
-            library._support_rooms = room_labels(env.unwrapped.layout)
+            rooms = room_labels(env.unwrapped.layout)
+            library.add_factor_filter(lambda factors, model: room_support(factors, model, rooms))
 
     for seed in seeds:
         t = time.time()

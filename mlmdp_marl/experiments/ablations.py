@@ -16,10 +16,12 @@ from collections import deque
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from mlmdp_marl.experience import Experience
+from mlmdp_marl.online import FactorPair, LayerModel
 
-__all__ = ["CARTOGRAPHER", "reveal_map", "room_labels"]
+__all__ = ["CARTOGRAPHER", "reveal_map", "room_labels", "room_support"]
 
 CARTOGRAPHER = "cartographer"
 
@@ -91,3 +93,35 @@ def room_labels(layout: Any) -> np.ndarray:
             raise ValueError(f"states {left[:5]} are in no room and next to no room")
         pending = left
     return rooms
+
+
+def room_support(factors: FactorPair, model: LayerModel, rooms: np.ndarray) -> FactorPair:
+    """The diagnostic room cut of docs/issue14.md (it reads the env's rooms, which a learner
+    does not have): each column of D (n, k) cut to its main room (the room holding most of its
+    mass) and the rooms next to it; a row left all 0 keeps its entries.
+
+    Args:
+        factors: layer-0 factors of ``model``; model: the base layer model.
+        rooms: (n_states,) the room of every global state (:func:`room_labels`).
+
+    Use it as a library's factor filter:
+    ``library.add_factor_filter(lambda f, m: room_support(f, m, room_labels(layout)))``.
+    """
+    D = np.array(factors.subtask_factor, dtype=np.float64)
+    n, k = D.shape
+    if k == 0 or n == 0:
+        return factors
+    labels = np.asarray(rooms)[model.states]
+    n_rooms = int(labels.max()) + 1
+    graph = sp.coo_array(model.interior_dynamics)
+    near = np.eye(n_rooms, dtype=bool)
+    near[labels[graph.row], labels[graph.col]] = True
+    near |= near.T
+    onehot = sp.csr_array((np.ones(n), (labels, np.arange(n))), shape=(n_rooms, n))
+    mass = onehot @ D
+    main = mass.argmax(axis=0)
+    keep = near[main][:, labels].T  # (n, k): state's room next to column's main room
+    cut = np.where(keep, D, 0.0)
+    empty = ~np.any(cut > 0, axis=1)
+    cut[empty] = D[empty]
+    return FactorPair(cut, factors.mixing_factor)
