@@ -2,17 +2,19 @@
 
 Usage (from the repository root)::
 
-    python docs/scripts/layout_tables.py "20 rooms=DIR" "4 x 5 grid=DIR1,DIR2" ... [--json OUT]
+    python docs/scripts/layout_tables.py "20 rooms=DIR" "4x5 grid=DIR1,DIR2@voronoi" [--json OUT]
 
 Each DIR is a ``mlmdp-marl reproduce fig4`` results directory (``results.csv``: cumulative
 goals per condition, seed and checkpoint); directories sharing a label are pooled (seeds are
 ``SeedSequence(--seed).spawn(N)``, so a seed is the same goal sequence in every run with the
-same root seed). Per layout and condition it prints, over seeds: goals at the last checkpoint
-(mean +- s.e.m.), their fraction of the sweeper's goals on the same seed, the stuck runs
-(:func:`mlmdp_marl.experiments.health.stuck_seeds`), the late goal-rate ratio
+same root seed). ``DIR@TAG`` names that directory's hierarchical conditions ``NAME@TAG`` (e.g.
+the same condition run with ``--subtask-partition voronoi``), so that two versions of one
+condition can sit in one table. Per layout and condition it prints, over seeds: goals at the
+last checkpoint (mean +- s.e.m.), their fraction of the sweeper's goals on the same seed, the
+stuck runs (:func:`mlmdp_marl.experiments.health.stuck_seeds`), the late goal-rate ratio
 (:func:`~mlmdp_marl.experiments.health.late_rate_ratio`: last 10,000 steps against steps
-5,000-15,000; mean and the number of runs below 0.95) and, for ``hier-weights``, the paired
-ratio to ``explore-tuned`` with its Wilcoxon p.
+5,000-15,000; mean and the number of runs below 0.95) and, for every ``hier-weights`` row, the
+paired ratio to ``explore-tuned`` with its Wilcoxon p.
 """
 
 from __future__ import annotations
@@ -31,14 +33,17 @@ from mlmdp_marl.experiments.stats import mean_sem, paired_test
 
 
 def read_runs(directories: list[str]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
-    """condition -> seed -> (checkpoints, cumulative goals), pooled over ``directories``."""
+    """condition -> seed -> (checkpoints, cumulative goals), pooled over ``directories``
+    (each ``DIR`` or ``DIR@TAG``, see the module docstring)."""
     runs: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
-    for directory in directories:
+    for item in directories:
+        directory, _, tag = item.partition("@")
         with open(Path(directory) / "results.csv", newline="") as handle:
             for row in csv.DictReader(handle):
-                runs[row["condition"]][row["seed"]].append(
-                    (int(row["checkpoint"]), float(row["goals"]))
-                )
+                condition = row["condition"]
+                if tag and condition.startswith("hier"):
+                    condition = f"{condition}@{tag}"
+                runs[condition][row["seed"]].append((int(row["checkpoint"]), float(row["goals"])))
     out: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
     for condition, by_seed in runs.items():
         out[condition] = {}
@@ -75,7 +80,7 @@ def layout_rows(runs: dict) -> list[dict]:
         if finite:
             row["late_ratio"], row["late_ratio_sem"] = mean_sem(finite)
             row["late_declines"] = sum(r < DECLINE_RATIO for r in finite)
-        if condition == "hier-weights" and "explore-tuned" in final:
+        if condition.startswith("hier-weights") and "explore-tuned" in final:
             explore = final["explore-tuned"]
             seeds = sorted(set(goals) & set(explore))
             if seeds:
