@@ -65,7 +65,7 @@ def main(argv: list[str]) -> int:
         )
     left.set(xlabel="rooms in the corridor", ylabel="goals / sweeper's (per seed)", ylim=(0, 1))
     right.axhline(2.0, color="grey", linestyle=":", linewidth=1)
-    right.set(xlabel="rooms in the corridor", ylabel="goals / tuned flat explorer's", ylim=(0, None))
+    right.set(xlabel="rooms in the corridor", ylabel="goals / flat explorer's", ylim=(0, None))
     for axis in (left, right):
         axis.set_xscale("log")
         axis.set_xticks([20, 50, 100, 200])
