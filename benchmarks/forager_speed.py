@@ -10,7 +10,9 @@ corridor. Measured here, in the same run:
    change: kind ``"online"`` (the hierarchical forager; target <= 6x the anchor's time per
    agent-step) and kind ``"explore"`` (the flat explore-only forager; target <= 4x). The
    timed part is ``play_foragers`` (env steps included, as the anchor's time includes its
-   env); building the foragers and libraries is not timed.
+   env); building the foragers and libraries is not timed. Each is also run for its first
+   2,000 steps alone (where the map and the hierarchy are learned), which splits the time
+   into that growth and the steady-state cost per step of the rest.
 2. Sharing (skipped with ``--skip-sharing``): 8 ``online`` foragers sharing one library
    (``library="shared"``, ``n_agents=8``) and one ``online`` forager alone, each run for
    10,000 and for 30,000 steps; the marginal rate is ``K * 20,000`` agent-steps over the
@@ -45,6 +47,7 @@ import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -66,6 +69,7 @@ SHARING_STEPS = (10_000, 30_000)
 SHARING_SPEEDUP_TARGET = 3.0  # min marginal rate of 8 sharing foragers, in one forager's
 SHARING_ANCHOR_TARGET = 2.0  # max marginal time per agent-step, in anchor units
 N_ROOMS = 20
+GROWTH_STEPS = 2_000  # the map (519 states) and the hierarchy are learned in about this many
 ANCHOR_REPEATS = 5  # anchor runs per round: it is cheap, and more tries find a quiet moment
 
 
@@ -105,8 +109,11 @@ def warm_up(*, include_sharing: bool, seed: int, steps: int = 500) -> None:
 
 def single_foragers(steps: int, rounds: int, seed: int) -> dict[str, object]:
     """Best-of-rounds time per agent-step of one online and one explore forager and of the
-    anchor (1 agent, same steps), interleaved round by round."""
+    anchor (1 agent, same steps), interleaved round by round; and each forager's time for the
+    first ``GROWTH_STEPS`` steps alone (the same run cut short: the map and the hierarchy are
+    learned there), so that the rest is the steady-state cost."""
     best = {"anchor": float("inf"), "online": float("inf"), "explore": float("inf")}
+    growth = {"online": float("inf"), "explore": float("inf")}
     goals: dict[str, object] = {}
     for _ in range(rounds):
         for _ in range(ANCHOR_REPEATS):
@@ -114,6 +121,9 @@ def single_foragers(steps: int, rounds: int, seed: int) -> dict[str, object]:
         for kind in ("online", "explore"):
             seconds, goals[kind] = forager_run(kind, 1, steps, seed, "independent")
             best[kind] = min(best[kind], seconds)
+            if steps >= 10 * GROWTH_STEPS:  # (a split of a short run is all noise)
+                seconds = forager_run(kind, 1, GROWTH_STEPS, seed, "independent")[0]
+                growth[kind] = min(growth[kind], seconds)
     anchor_s = best["anchor"] / steps
     rows = []
     for kind in ("online", "explore"):
@@ -131,6 +141,13 @@ def single_foragers(steps: int, rounds: int, seed: int) -> dict[str, object]:
                 "target_ratio": TARGETS[kind],
                 "within_target": bool(ratio <= TARGETS[kind]),
                 "goals": goals[kind],
+                "growth_steps": GROWTH_STEPS,
+                "growth_seconds": round(growth[kind], 4) if growth[kind] < math.inf else None,
+                "steady_us_per_agent_step": (
+                    round(1e6 * (best[kind] - growth[kind]) / (steps - GROWTH_STEPS), 3)
+                    if growth[kind] < math.inf
+                    else None
+                ),
             }
         )
     return {
@@ -265,6 +282,12 @@ def main(argv: list[str] | None = None) -> int:
             f"{row['ratio_to_anchor']:>8.2f} | {'<= ' + format(row['target_ratio'], 'g') + 'x':>7} "
             f"| {'pass' if row['within_target'] else 'FAIL'}"
         )
+        if row["steady_us_per_agent_step"] is not None:
+            print(
+                f"{'':>22}   first {GROWTH_STEPS:,} steps {row['growth_seconds']:.3f} s; the rest "
+                f"{row['steady_us_per_agent_step']:.3f} us/step "
+                f"({row['steady_us_per_agent_step'] / single['anchor_us_per_agent_step']:.2f}x)"
+            )
     if shared is not None:
         one, many = shared["marginal"]
         short, long = shared["steps"]
