@@ -40,6 +40,9 @@ def test_a_filter_rewrites_every_growth_of_layer_0_in_order():
     assert seen and [name for name, _, _ in seen[:2]] == ["first", "second"]
     assert all(shape[0] == n for _, shape, n in seen)  # the rows are the model's states
     assert not np.any(library._factors[0].subtask_factor[:, 0])
+    # the layers above were built from the filtered factors: the view's layer-0 membership
+    # (row-normalised D) has nothing in subtask 0
+    assert not np.any(library.view().membership[0][:, 0])
     _, plain = grown_library()
     assert np.any(plain._factors[0].subtask_factor[:, 0])
 

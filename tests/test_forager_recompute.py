@@ -208,6 +208,46 @@ def test_a_batch_recomposes_each_forager_as_alone(condition) -> None:
         assert forager.frontier_scale == alone.frontier_scale
 
 
+def test_state_tables_hold_their_own_row_and_recompose_reads_them() -> None:
+    """A table's ``slot`` is the state's own copy-basis row (against a dense solve), stays valid
+    as the store grows, and recomposing with the tables equals recomposing without them."""
+    from mlmdp_marl.agents.tables import ROW_FLOOR, basis_rows, state_table
+
+    env = rooms_env(n_agents=1, n_rooms=6, room_size=4)
+    foragers, libraries = make_foragers("online", env, 5, config=SMALL_CONFIG, library="shared")
+    play_foragers(env, foragers, libraries, seed=5, steps=600, checkpoints=[600])
+    view = libraries["forager_0"].view()
+    base = view.layers[0]
+    Z = dense_copy_basis(base)
+    base._cache.pop("state_tables", None)  # tables and rows solved afresh, a few first
+    base._cache.pop("basis_rows", None)
+    first = [int(s) for s in base.states[:3]]
+    tables = {s: state_table(view, s) for s in first}
+    capacity = basis_rows(base).store.shape[0]
+    tables.update({s: state_table(view, s) for s in range(view.n_states)})
+    assert basis_rows(base).store.shape[0] > capacity  # the store grew after the first tables
+    store = basis_rows(base).store
+    for state, table in tables.items():
+        here = int(view.local_index[state])
+        assert table.here == here
+        if here < 0:
+            assert table.slot == -1
+            continue
+        expected = np.where(Z[here] < ROW_FLOOR, 0.0, Z[here])
+        np.testing.assert_allclose(store[table.slot], expected, rtol=1e-9, atol=1e-300)
+    forager = foragers["forager_0"]
+    states = [int(s) for s in base.states[::7]]
+    for state in states:
+        with_tables, without = copy.deepcopy(forager), copy.deepcopy(forager)
+        recompose(view, [with_tables], [state], [tables[state]])
+        recompose(view, [without], [state])
+        np.testing.assert_array_equal(with_tables.weights, without.weights)
+        np.testing.assert_array_equal(with_tables.offsets, without.offsets)
+        assert with_tables.frontier_scale == without.frontier_scale
+    with pytest.raises(ValueError, match="one state table per forager"):
+        recompose(view, [forager], [states[0]], [tables[states[0]], tables[states[1]]])
+
+
 def _fingerprint(order: list[str]):
     env = rooms_env(n_agents=3)
     foragers, libraries = make_foragers("online", env, 11, config=SMALL_CONFIG, library="shared")

@@ -37,7 +37,7 @@ def read_runs(directories: list[str]) -> dict[str, dict[str, tuple[np.ndarray, n
     (each ``DIR`` or ``DIR@TAG``, see the module docstring)."""
     runs: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for item in directories:
-        directory, _, tag = item.partition("@")
+        directory, _, tag = item.rpartition("@") if "@" in item else (item, "", "")
         with open(Path(directory) / "results.csv", newline="") as handle:
             for row in csv.DictReader(handle):
                 condition = row["condition"]
@@ -54,6 +54,11 @@ def read_runs(directories: list[str]) -> dict[str, dict[str, tuple[np.ndarray, n
                 np.array([p[1] for p in points]),
             )
     return out
+
+
+def is_hierarchical(condition: str) -> bool:
+    """``hier-weights`` or one of its ``@TAG`` versions (not the ablations' other names)."""
+    return condition == "hier-weights" or condition.startswith("hier-weights@")
 
 
 def layout_rows(runs: dict) -> list[dict]:
@@ -80,7 +85,7 @@ def layout_rows(runs: dict) -> list[dict]:
         if finite:
             row["late_ratio"], row["late_ratio_sem"] = mean_sem(finite)
             row["late_declines"] = sum(r < DECLINE_RATIO for r in finite)
-        if condition.startswith("hier-weights") and "explore-tuned" in final:
+        if is_hierarchical(condition) and "explore-tuned" in final:
             explore = final["explore-tuned"]
             seeds = sorted(set(goals) & set(explore))
             if seeds:

@@ -28,7 +28,8 @@ def series(tables: dict) -> dict[str, list[tuple[int, dict]]]:
         if len(words) != 2 or words[1] != "rooms" or not words[0].isdigit():
             continue
         for row in rows:
-            if row["condition"].startswith("hier-weights"):
+            condition = row["condition"]
+            if condition == "hier-weights" or condition.startswith("hier-weights@"):
                 out.setdefault(row["condition"], []).append((int(words[0]), row))
     return {name: sorted(points, key=lambda p: p[0]) for name, points in out.items()}
 

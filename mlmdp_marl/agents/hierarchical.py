@@ -158,7 +158,8 @@ def recompose(
             the caller has them (else looked up).
 
     Raises:
-        ValueError: foragers of different conditions or configs.
+        ValueError: foragers of different conditions or configs; not one state (and, when
+            given, one table) per forager.
     """
     first = foragers[0]
     for forager in foragers[1:]:
@@ -167,6 +168,10 @@ def recompose(
     if len(states) != len(foragers):
         raise ValueError(
             f"recompose needs one state per forager; got {len(states)} for {len(foragers)}"
+        )
+    if tables is not None and len(tables) != len(foragers):
+        raise ValueError(
+            f"recompose needs one state table per forager; got {len(tables)} for {len(foragers)}"
         )
     if not view.layers:
         for forager, state in zip(foragers, states, strict=True):
