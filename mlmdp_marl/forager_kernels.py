@@ -7,6 +7,7 @@ foragers were batched with it (tested bit for bit). Equations (the paper, Eq. 1-
 ``docs/DECISIONS.md``):
 
     copy weights (novelty)     log w_j = -beta (f_j - min f)                         (E22)
+                               f in units of max(mean f, 1) in the "relative" form
     composition (weights form) log w_j += kappa log( (M u)_j / max(M u) ),  M = row-normalised D
     desirability of a layer    z = Z_copies w + s z_frontier                          (E9)
     range scaling              w <- w e^shift so that z at the forager is ~1; tiny w flushed
@@ -34,6 +35,7 @@ __all__ = [
     "copy_weight",
     "copy_weights",
     "novelty_log_weights",
+    "count_units",
     "composed_log_factor",
     "range_scaled",
     "range_scaled_row",
@@ -92,6 +94,17 @@ def novelty_row(counts: np.ndarray, sharpness: float) -> np.ndarray:
     out = np.empty(counts.size)
     for j in range(counts.size):
         out[j] = -sharpness * (counts[j] - low)
+    return out
+
+
+@njit(cache=True)
+def count_units(counts: np.ndarray) -> np.ndarray:
+    """The unit of each row's counts for the "relative" novelty form, max(mean f, 1):
+    (K, n) -> (K,) (``ForagerConfig.novelty_form``; 1 for an empty row)."""
+    out = np.ones(counts.shape[0])
+    for k in range(counts.shape[0]):
+        if counts.shape[1]:
+            out[k] = max(np.mean(counts[k]), 1.0)
     return out
 
 
@@ -441,7 +454,12 @@ def draw_index(weights: np.ndarray, uniform: float) -> int:
         running += weights[i]
         if running > target:
             return i
-    return last
+    # the last index, or (when uniform x total rounded up to the total, as with subnormal
+    # weights) the last one with a positive weight
+    for i in range(last, 0, -1):
+        if weights[i] > 0.0:
+            return i
+    return 0
 
 
 @njit(cache=True)
@@ -479,6 +497,7 @@ def target_desirability(
     targets: np.ndarray,
     frontier_optimism: float,
     sharpness: float,
+    count_scale: float,
 ) -> np.ndarray:
     """z at the next states of one forager, (r,).
 
@@ -487,7 +506,7 @@ def target_desirability(
     s z_frontier solved with the layer's factorisation (used where the row's entries underflow:
     the desirable copies are far). An unmodelled next state (the frontier) is worth
     ``frontier_optimism`` x s, discounted by the forager's visits to it as its copy weight
-    would be (E22).
+    would be (E22), in the counts' units (``count_scale``).
 
     Args:
         store: (rows, n) copy-basis rows of the base layer (:mod:`mlmdp_marl.agents.tables`).
@@ -498,7 +517,8 @@ def target_desirability(
         weights: (n,) the forager's copy weights; scale: its frontier scale s.
         counts: (n_states,) the forager's visit counts; targets: (r,) the next states.
         frontier_optimism: kappa_opt.
-        sharpness: the base layer's beta.
+        sharpness: the base layer's beta; count_scale: the unit of the counts its novelty
+            reads (1: raw counts; see ``ForagerConfig.novelty_form``).
     """
     r = slots.size
     out = np.empty(r)
@@ -510,7 +530,8 @@ def target_desirability(
             else:
                 out[i] = np.dot(store[slot], weights) + scale * target_frontier[i]
         else:
-            out[i] = frontier_optimism * scale * math.exp(-sharpness * counts[targets[i]])
+            count = counts[targets[i]] / count_scale
+            out[i] = frontier_optimism * scale * math.exp(-sharpness * count)
     return out
 
 

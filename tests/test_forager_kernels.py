@@ -23,6 +23,7 @@ from mlmdp_marl.forager_kernels import (
     controlled_row,
     copy_weight,
     copy_weights,
+    count_units,
     draw_index,
     layer_desirabilities,
     near_max,
@@ -48,6 +49,22 @@ def test_novelty_is_minus_beta_counts_above_their_minimum(counts, sharpness) -> 
     want = -sharpness * (counts - counts.min(axis=1, keepdims=True))
     np.testing.assert_array_equal(got, want)
     assert np.all(got <= 0) and np.all(got.max(axis=1) == 0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(counts=counts_strategy, factor=st.floats(0.01, 100))
+def test_count_units_are_the_mean_count_at_least_one_and_scale_free(counts, factor) -> None:
+    units = count_units(counts)
+    np.testing.assert_allclose(units, np.maximum(counts.mean(axis=1), 1.0), rtol=1e-12)
+    # relative counts do not grow with the counts: f / unit of c f is f / unit of f
+    # wherever both means are >= 1
+    scaled = counts * factor
+    both = (counts.mean(axis=1) >= 1) & (scaled.mean(axis=1) >= 1)
+    np.testing.assert_allclose(
+        (scaled / count_units(scaled)[:, None])[both],
+        (counts / units[:, None])[both],
+        rtol=1e-12,
+    )
 
 
 @settings(max_examples=60, deadline=None)
@@ -215,7 +232,9 @@ def test_draw_index_never_draws_a_zero_weight_and_inverts_the_cumulative_sum(
     assert weights[index] > 0
     cumulative = np.cumsum(weights)
     target = uniform * cumulative[-1]
-    assert cumulative[index] > target or index == weights.size - 1
+    # (or the draw fell through: uniform x total rounded up to the total, as with subnormal
+    # weights, and the last positive weight is drawn)
+    assert cumulative[index] > target or cumulative[index] == cumulative[-1]
     assert index == 0 or cumulative[index - 1] <= target * (1 + 1e-12)
 
 
@@ -246,13 +265,18 @@ def test_target_desirability_rows_full_vector_and_frontier() -> None:
     counts = np.array([0.0, 0.0, 2.0, 0.0])  # per global state
     targets = np.array([0, 2, 3])
     z = target_desirability(
-        store, slots, np.zeros(0), local, frontier, weights, 2.0, counts, targets, 0.5, 1.5
+        store, slots, np.zeros(0), local, frontier, weights, 2.0, counts, targets, 0.5, 1.5, 1.0
     )
     want = [0.2 + 0.6 + 1.2 + 2 * 0.1, 0.5 * 2.0 * math.exp(-3.0), 1.0 + 1.0 + 2 * 0.2]
     np.testing.assert_allclose(z, want, rtol=1e-14)
+    # counts in units of 4 (the "relative" form): the frontier's discount reads 2 / 4 visits
+    z_units = target_desirability(
+        store, slots, np.zeros(0), local, frontier, weights, 2.0, counts, targets, 0.5, 1.5, 4.0
+    )
+    np.testing.assert_allclose(z_units, [want[0], 0.5 * 2.0 * math.exp(-0.75), want[2]])
     full = np.array([7.0, 8.0, 9.0])
     z_full = target_desirability(
-        store, slots, full, local, frontier, weights, 2.0, counts, targets, 0.5, 1.5
+        store, slots, full, local, frontier, weights, 2.0, counts, targets, 0.5, 1.5, 1.0
     )
     # the whole vector already holds Z w + s z_frontier: read as it is
     np.testing.assert_allclose(z_full, [9.0, want[1], 7.0], rtol=1e-14)
@@ -273,4 +297,5 @@ def test_target_desirability_rows_full_vector_and_frontier() -> None:
             targets,
             0.5,
             1.5,
+            1.0,
         ) == behaviour_index(probs, z, 0.0, uniform)

@@ -60,7 +60,10 @@ def _ranged_dense(log_w, Z, frontier, here, near):
 def reference_recomposition(view, counts, here, condition, config):
     """(log w, scale) of the base layer from ``counts`` (n_0,), with dense numpy products."""
     layers = view.layers
-    log_w = -base_sharpness(condition, config) * (counts - counts.min())
+    # the base layer's novelty reads counts in units of max(mean, 1) in the "relative" form;
+    # the higher layers read raw counts
+    unit = max(counts.mean(), 1.0) if config.novelty_form == "relative" else 1.0
+    log_w = -base_sharpness(condition, config) * (counts / unit - (counts / unit).min())
     if composes_weights(condition, config) and len(layers) >= 2 and view.n_subtasks(0) >= 2:
         occupancy = [counts]
         for layer in range(1, len(layers)):
@@ -103,7 +106,9 @@ def check_against_reference(forager, view, state) -> None:
     counts = forager._count_source(view)[base.states]
     here = int(view.local_index[state])
     want, scale, Z0 = reference_recomposition(view, counts, here, forager.condition, forager.config)
-    got = forager.offsets - base_sharpness(forager.condition, forager.config) * counts
+    unit = max(counts.mean(), 1.0) if forager.config.novelty_form == "relative" else 1.0
+    assert forager._count_unit == pytest.approx(unit, rel=1e-12)
+    got = forager.offsets - base_sharpness(forager.condition, forager.config) * (counts / unit)
     finite = np.isfinite(want)
     margin = 1e-6  # entries this close to the flush floor may fall either side of it
     floor = (
@@ -124,7 +129,9 @@ def check_against_reference(forager, view, state) -> None:
     beta = base_sharpness(forager.condition, forager.config)
     optimism = view.config.frontier_optimism
     frontier_value = (
-        optimism * forager.frontier_scale * np.exp(-beta * forager._count_source(view)[targets])
+        optimism
+        * forager.frontier_scale
+        * np.exp(-beta * forager._count_source(view)[targets] / unit)
     )
     want_z = np.where(local >= 0, z_ref[np.maximum(local, 0)], frontier_value)
     np.testing.assert_allclose(forager.desirability_at(view, state), want_z, rtol=1e-9, atol=0)
@@ -138,6 +145,7 @@ BEHAVIOUR = st.builds(
     instruction_sharpness=st.sampled_from([5.0, 20.0]),
     recompose_interval=st.integers(1, 12),
     count_scope=st.sampled_from(["agent", "shared"]),
+    novelty_form=st.sampled_from(["count", "relative"]),
 )
 
 
@@ -173,6 +181,7 @@ def test_incremental_state_equals_a_fresh_recomputation(
             forager = foragers[a]
             if view.layers and forager._version == view.version and forager.weights.size:
                 counts = forager._count_source(view)[view.layers[0].states]
+                counts = counts / forager._count_unit  # 1 in the raw-count form
                 beta = base_sharpness(condition, behaviour)
                 np.testing.assert_array_equal(
                     forager.weights, copy_weights(forager.offsets[None], counts[None], beta)[0]

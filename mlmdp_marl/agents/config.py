@@ -12,7 +12,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["ForagerConfig", "FORAGER_FIELDS", "split_settings"]
+__all__ = ["ForagerConfig", "FORAGER_FIELDS", "NOVELTY_FORMS", "split_settings"]
+
+NOVELTY_FORMS = ("count", "relative")
+"""The values of ``ForagerConfig.novelty_form``."""
 
 
 def _number(value: object) -> bool:
@@ -36,6 +39,11 @@ class ForagerConfig:
         recompose_interval: own steps between recompositions of the forager's task (T_hl).
         count_scope: "agent" (its own visit counts) or "shared" (the library's, summed over
             its foragers).
+        novelty_form: the counts the base layer's novelty (E22) reads: "count" (raw visit
+            counts f; their spread grows with steps while the higher layers' terms keep their
+            size, docs/issue14.md) or "relative" (f / max(mean f, 1), counts in units of their
+            mean over the modelled base states, fixed at each recomposition: a scale that does
+            not grow with steps).
     """
 
     novelty_sharpness: float = 3.0
@@ -47,6 +55,7 @@ class ForagerConfig:
     instruction_scale: float = 10.0
     recompose_interval: int = 10
     count_scope: str = "agent"
+    novelty_form: str = "count"
 
     def __post_init__(self) -> None:
         for name in (
@@ -90,6 +99,10 @@ class ForagerConfig:
         object.__setattr__(self, "recompose_interval", int(interval))
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")
+        if self.novelty_form not in NOVELTY_FORMS:
+            raise ValueError(
+                f"novelty_form must be one of {NOVELTY_FORMS}; got {self.novelty_form!r}"
+            )
 
     def to_dict(self) -> dict:
         return {

@@ -47,6 +47,7 @@ from mlmdp_marl.forager_kernels import (
     base_tasks,
     copy_weight,
     copy_weights,
+    count_units,
     draw_index,
     higher_layers,
     near_max,
@@ -179,7 +180,7 @@ def recompose(
             forager._offsets = forager._weights = _EMPTY
             forager._moves_weights = forager._far = False
             forager._full_z = None
-            forager._scale = 1.0
+            forager._scale = forager._count_unit = 1.0
         return
     if tables is None:
         tables = [state_table(view, state) for state in states]
@@ -196,9 +197,14 @@ def recompose(
     factor = _NO_FACTOR
     if composes_weights(first.condition, first.config) and _composes(view):
         factor = higher_desirabilities(view, counts, here, first.config)[0]
+    units = np.ones(len(foragers))
+    novelty_counts = counts  # the counts the base layer's novelty reads, in their units
+    if first.config.novelty_form == "relative":
+        units = count_units(counts)
+        novelty_counts = counts / units[:, None]
     membership0 = kernel_inputs(view)[4]
     log_w, offsets, weights, scales, far = base_tasks(
-        counts,
+        novelty_counts,
         factor,
         here,
         basis_rows(base).store,
@@ -215,7 +221,9 @@ def recompose(
                 _solved_z_here(base, spot, log_w[k]),
                 near_max(membership0, log_w[k], spot),
             )
-            row_offsets, row_weights = task_weights(log_w[k : k + 1], counts[k : k + 1], beta)
+            row_offsets, row_weights = task_weights(
+                log_w[k : k + 1], novelty_counts[k : k + 1], beta
+            )
             offsets[k], weights[k] = row_offsets[0], row_weights[0]
     moves = first._beta > 0.0 and not first._shared  # a visit moves a weight (own counts)
     for k, forager in enumerate(foragers):  # nothing is changed before this line
@@ -226,6 +234,7 @@ def recompose(
         forager._scale = float(scales[k])
         forager._far = bool(far[k])  # z solved whole (when next read), not from rows
         forager._full_z = None
+        forager._count_unit = float(units[k])
 
 
 def _composed(forager: HierarchicalForager, view: object, state: int) -> None:
@@ -308,6 +317,7 @@ class HierarchicalForager:
         self._moves_weights = False
         self._far = False
         self._scale = 1.0
+        self._count_unit = 1.0  # the unit of the counts its novelty reads (novelty_form)
         self._instruction: np.ndarray | None = None
         self._hl_desirability: np.ndarray | None = None
         self._full_z: np.ndarray | None = None  # far: z = Z w + s z_f, None until solved
@@ -377,7 +387,7 @@ class HierarchicalForager:
             if local >= 0:
                 weights = self._weights
                 old = weights.item(local)
-                new = copy_weight(self._offsets.item(local), count, self._beta)
+                new = copy_weight(self._offsets.item(local), count / self._count_unit, self._beta)
                 weights[local] = new
                 if self._far and old != new:
                     self._far_update(view, local, new - old)
@@ -429,6 +439,7 @@ class HierarchicalForager:
             table.targets,
             self._optimism,
             self._beta,
+            self._count_unit,
         )
 
     def _targets_z(self, view: object, table: object) -> np.ndarray:
@@ -450,7 +461,7 @@ class HierarchicalForager:
 
     def _follow_shared_counts(self, view: object) -> None:
         """Count scope "shared": the weights follow every forager's visits, by the same rule."""
-        counts = view.shared_counts[view.layers[0].states]
+        counts = view.shared_counts[view.layers[0].states] / self._count_unit
         self._weights = copy_weights(self._offsets[None], counts[None], self._beta)[0]
         self._full_z = None  # a far forager's z is solved whole when next read
 
