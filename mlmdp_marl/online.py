@@ -126,16 +126,19 @@ class OnlineConfig:
             map-only members, ``SharedTaskLibrary.join(agent, map_only=True)``, a forager
             grows its own hierarchy on a map learned from everyone). With one forager (and no
             map-only member) all five are the same, bit for bit.
-        subtask_partition: how the factors of the layers with subtasks are seeded: "none"
-            (the birth rule's birth blocks at layer 0, birth blocks of k^l consecutive rows
-            above) or "voronoi" (a partition of the layer's known graph into as many connected
-            cells as it has subtasks: farthest-point seeds, breadth-first Voronoi cells; the
-            factors are re-seeded on the cells whenever the partition changes and refined by
-            the KL updates from there; :mod:`shared_library.partition`). With "voronoi" the
-            subtasks are a function of the known map and their number, not of who found which
-            state first; the birth rule still says when a subtask is born. "medoids": the same,
-            with the seeds then moved to their cells' medoids (graph k-medoids iterations) so
-            the cells follow doors better.
+        subtask_partition: how the factors of the layers with subtasks are seeded.
+            "voronoi" (the default since 2026-12-20): on a partition of the layer's known graph
+            into as many connected cells as it has subtasks (farthest-point seeds,
+            breadth-first Voronoi cells); the factors are re-seeded on the cells whenever the
+            partition changes and refined by the KL updates from there
+            (:mod:`shared_library.partition`), so the subtasks are a function of the known map
+            and their number, not of who found which state first; the birth rule still says
+            when a subtask is born. "medoids": the same, with the seeds then moved to their
+            cells' medoids (graph k-medoids iterations) so the cells follow doors better.
+            "none" (the default before): the birth rule's birth blocks at layer 0, birth
+            blocks of k^l consecutive rows above; such subtasks can hold mass in distant
+            places, which got lone foragers stuck on long corridors and made sharing cost on
+            grids (docs/issue14.md, docs/RESULTS.md).
         partition_floor: with a ``subtask_partition``, D's entries outside a subtask's
             cell when it is seeded (1 inside), so the KL updates can move cell boundaries.
         higher_interval: with a ``buffer_size``, library steps between re-estimates of the
@@ -173,7 +176,7 @@ class OnlineConfig:
     nmf_tolerance: float = 1e-4
     birth_boost: float = 2.0
     birth_scope: str = "library"
-    subtask_partition: str = "none"
+    subtask_partition: str = "voronoi"
     partition_floor: float = 0.05
     higher_interval: int = 10
     buffer_size: int | None = None

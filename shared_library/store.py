@@ -63,6 +63,9 @@ SCHEMA_VERSION = 3
 """2: the NMF memo (target digest, factor shape, stalled) per layer; 3: the environment
 (passive dynamics and move table) in the payload."""
 SUPPORTED_SCHEMAS = (2, 3)
+LEGACY_SETTINGS = {"subtask_partition": "none"}
+"""Settings added after a checkpoint schema, with the value in effect before they existed (a
+file without ``subtask_partition`` was grown by the birth blocks, the default then)."""
 MAGIC = b"MLMDPLIB"
 _ENVIRONMENT_ARRAYS = ("passive_indptr", "passive_indices", "passive_data", "move_table")
 _OTHER_DYNAMICS = (
@@ -310,7 +313,9 @@ def load(
     name = repr(os.fspath(path))
     header, payload = _read(path, name)
     try:
-        saved = header["config"]
+        # a setting the file does not name was not there when it was written: what was in
+        # effect then (a TypeError below if the config is no dict)
+        saved = {**LEGACY_SETTINGS, **header["config"]}
         if header.get("schema_version", 0) < 3:  # the combined settings of library and foragers
             saved_config, legacy_forager = split_settings(
                 {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()},

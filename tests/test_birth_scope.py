@@ -55,7 +55,9 @@ def _two_explorers(config: OnlineConfig):
 
 
 def test_forager_scope_seeds_each_subtask_on_its_creators_discoveries():
-    config = OnlineConfig(genesis_factors=(6, 2), birth_scope="forager", refresh_interval=1)
+    config = OnlineConfig(
+        genesis_factors=(6, 2), birth_scope="forager", refresh_interval=1, subtask_partition="none"
+    )
     library, left, right = _two_explorers(config)
     # 12 states each: two subtasks per forager, a's first born from a's states 0..5
     assert library.n_subtasks(0) == 4
@@ -71,7 +73,9 @@ def test_forager_scope_seeds_each_subtask_on_its_creators_discoveries():
 
 
 def test_creator_scope_keeps_the_library_births_and_seeds_on_the_creator():
-    config = OnlineConfig(genesis_factors=(6, 2), birth_scope="creator", refresh_interval=1)
+    config = OnlineConfig(
+        genesis_factors=(6, 2), birth_scope="creator", refresh_interval=1, subtask_partition="none"
+    )
     library, left, right = _two_explorers(config)
     # discovery order L0 L1 R0 R1 L2 R2 L3 R3 ... (a commits before b): 4 subtasks as with
     # "library", each completed by one of b's states (the 6th, 12th, 18th and 24th discovery)
@@ -85,7 +89,12 @@ def test_creator_scope_keeps_the_library_births_and_seeds_on_the_creator():
 
 
 def test_creator_block_scope_seeds_on_the_creators_share_of_the_block():
-    config = OnlineConfig(genesis_factors=(6, 2), birth_scope="creator_block", refresh_interval=1)
+    config = OnlineConfig(
+        genesis_factors=(6, 2),
+        birth_scope="creator_block",
+        refresh_interval=1,
+        subtask_partition="none",
+    )
     library, left, right = _two_explorers(config)
     # blocks (L0 L1 R0 R1 L2 R2) (L3 R3 L4 R4 L5 R5) ...: each completed by b, b's share seeded
     assert library.subtask_creators(0) == ("b", "b", "b", "b")
@@ -93,7 +102,9 @@ def test_creator_block_scope_seeds_on_the_creators_share_of_the_block():
 
 
 def test_library_scope_interleaves_the_foragers_discoveries():
-    config = OnlineConfig(genesis_factors=(6, 2), birth_scope="library", refresh_interval=1)
+    config = OnlineConfig(
+        genesis_factors=(6, 2), birth_scope="library", refresh_interval=1, subtask_partition="none"
+    )
     library, left, right = _two_explorers(config)
     states = np.asarray(library.view().layers[0].states)
     column = library.view().factors[0].subtask_factor[:, 0]

@@ -469,3 +469,29 @@ def test_record_refuses_a_transition_no_action_makes_before_any_change():
         library.record("forager_0", step)  # stay, right, left: moves
     library.commit()
     assert library.n_seen == 3
+
+
+def test_a_checkpoint_from_before_subtask_partition_loads_with_the_rule_it_was_grown_by(tmp_path):
+    """Files written before ``subtask_partition`` existed name no such setting: they load with
+    "none" (the birth blocks they were grown by), not with today's default."""
+    env = rooms_env(n_agents=1)
+    passive, moves, agents = env_tables(env)
+    config = OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, subtask_partition="none")
+    assert OnlineConfig().subtask_partition != "none"  # the default moved on
+    library = SharedTaskLibrary(passive, moves, config, agents=agents)
+    start = env.unwrapped.layout.state_of(1, 1)
+    feed(library, random_walk_stream(passive, agents, start, 300, seed=4))
+    path, old = tmp_path / "now.bin", tmp_path / "old.bin"
+    library.save(path)
+
+    def forget_the_setting(header, arrays):
+        del header["config"]["subtask_partition"]
+
+    edited_checkpoint(path, old, forget_the_setting)
+    a, b = SharedTaskLibrary.load(path), SharedTaskLibrary.load(old)
+    assert b.config == a.config == config
+    stream = random_walk_stream(passive, agents, start, 200, seed=5)
+    feed(a, stream)
+    feed(b, stream)
+    np.testing.assert_array_equal(a._factors[0].subtask_factor, b._factors[0].subtask_factor)
+    assert a.version == b.version

@@ -83,8 +83,12 @@ def _walk(library, agent, states):
 
 def test_map_only_records_teach_states_and_nothing_else():
     passive, moves, _ = env_tables(rooms_env(n_agents=2))
-    config = OnlineConfig(
-        genesis_factors=(4, 2), birth_scope="visits", refresh_interval=1, buffer_size=100
+    config = OnlineConfig(  # the birth blocks' seeding, whose rows are checked
+        genesis_factors=(4, 2),
+        birth_scope="visits",
+        refresh_interval=1,
+        buffer_size=100,
+        subtask_partition="none",
     )
     library = SharedTaskLibrary(passive, moves, config, agents=["a"])
     library.join("m", map_only=True)

@@ -229,7 +229,8 @@ def test_buffer_estimate_converges_as_the_walk_covers_the_layer(capsys) -> None:
 def test_rows_of_every_layer_and_the_frontier_sum_to_one_after_every_commit() -> None:
     env = rooms_env(n_agents=3)
     passive, moves, agents = env_tables(env)
-    cfg = OnlineConfig(genesis_factors=(3, 2), nmf_interval=15)
+    # the birth blocks' seeding (subtask_partition "none"), whose first factors are checked
+    cfg = OnlineConfig(genesis_factors=(3, 2), nmf_interval=15, subtask_partition="none")
     library = SharedTaskLibrary(passive, moves, cfg, agents=agents)
     stream = random_walk_stream(passive, agents, env.unwrapped.layout.state_of(1, 5), 150, 3)
     first_factors_seen, layers_seen = False, set()

@@ -219,24 +219,25 @@ def test_one_forager_grows_the_same_library_under_any_forager_name(rule):
 
 
 def test_fig4_subtask_partition_reaches_the_lmdp_libraries_only(tmp_path):
-    """``reproduce fig4 --subtask-partition voronoi``: the LMDP conditions' libraries are
-    partitioned (the run specs, from which every worker builds its library, and the manifest's
-    resolved configs), the others are unchanged."""
+    """``reproduce fig4 --subtask-partition RULE``: the LMDP conditions' libraries use RULE (the
+    run specs, from which every worker builds its library, when it is not the default, and the
+    manifest's resolved configs), the others are unchanged."""
     from mlmdp_marl.experiments import cli
     from mlmdp_marl.experiments.results import read_results
 
-    out = tmp_path / "fig4"
+    default = OnlineConfig().subtask_partition
+    other = "none" if default != "none" else "voronoi"
     argv = ["reproduce", "fig4", "--quick", "--runs", "1", "--rooms", "4", "--steps", "600"]
-    argv += ["--conditions", "hier-weights,random", "--subtask-partition", "voronoi"]
-    assert cli.main([*argv, "--out", str(out), "--no-progress", "--backend", "serial"]) == 0
+    argv += ["--conditions", "hier-weights,random", "--no-progress", "--backend", "serial"]
+    out = tmp_path / "other"
+    assert cli.main([*argv, "--subtask-partition", other, "--out", str(out)]) == 0
     manifest = read_results(out)[1]
     conditions = manifest["config"]["conditions"]
-    assert conditions["hier-weights"]["config"]["subtask_partition"] == "voronoi"
+    assert conditions["hier-weights"]["config"]["subtask_partition"] == other
     assert "subtask_partition" not in conditions["random"]["config"]
     resolved = manifest["config"]["resolved_configs"]
-    assert resolved["hier-weights"]["library"]["subtask_partition"] == "voronoi"
-    plain = tmp_path / "plain"
-    argv[-1] = "none"
-    assert cli.main([*argv, "--out", str(plain), "--no-progress", "--backend", "serial"]) == 0
+    assert resolved["hier-weights"]["library"]["subtask_partition"] == other
+    plain = tmp_path / "default"
+    assert cli.main([*argv, "--out", str(plain)]) == 0
     resolved = read_results(plain)[1]["config"]["resolved_configs"]
-    assert resolved["hier-weights"]["library"]["subtask_partition"] == "none"
+    assert resolved["hier-weights"]["library"]["subtask_partition"] == default

@@ -61,7 +61,7 @@ from mlmdp_marl.experiments.runner import (
     spawn_seeds,
 )
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
-from mlmdp_marl.online import SUBTASK_PARTITIONS
+from mlmdp_marl.online import SUBTASK_PARTITIONS, OnlineConfig
 
 __all__ = [
     "EXPERIMENTS",
@@ -203,10 +203,12 @@ def add_partition_argument(parser: argparse.ArgumentParser) -> None:
     """``--subtask-partition RULE``: OnlineConfig.subtask_partition of the LMDP libraries."""
     parser.add_argument(
         "--subtask-partition",
-        default="none",
+        default=OnlineConfig().subtask_partition,
         choices=SUBTASK_PARTITIONS,
-        help="seed the subtask factors on a partition of the known map (OnlineConfig."
-        "subtask_partition; none)",
+        help="how the LMDP libraries seed their subtask factors (OnlineConfig."
+        f"subtask_partition; default {OnlineConfig().subtask_partition}): voronoi (on a "
+        "partition of the known map), medoids (the same, seeds moved to medoids), none (on "
+        "the birth blocks of discovery order, the default before 2026-12-20)",
     )
 
 

@@ -43,6 +43,7 @@ from mlmdp_marl.experiments.cli import (
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
+from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
 __all__ = ["ABLATIONS", "CONDITIONS", "add_arguments", "fig4_job", "plot_results", "run"]
@@ -179,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
     except (TypeError, ValueError) as error:
         raise UsageError(env_refused(args, error)) from None
     conditions = {name: every[name] for name in dict.fromkeys(chosen)}
-    if args.subtask_partition != "none":  # the LMDP libraries' subtasks seeded on a partition
+    if args.subtask_partition != OnlineConfig().subtask_partition:  # not the default: recorded
         conditions = {
             name: {**c, "config": {**c["config"], "subtask_partition": args.subtask_partition}}
             if c["kind"] in LMDP_KINDS
