@@ -42,6 +42,7 @@ def main(argv: list[str]) -> int:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     lines = series(json.loads(Path(argv[0]).read_text()))
     figure, (left, right) = plt.subplots(1, 2, figsize=(9, 3.6))
@@ -71,6 +72,7 @@ def main(argv: list[str]) -> int:
         axis.set_xscale("log")
         axis.set_xticks([20, 50, 100, 200])
         axis.set_xticklabels(["20", "50", "100", "200"])
+        axis.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         axis.legend(fontsize=7)
     figure.tight_layout()
     figure.savefig(argv[1], dpi=130)
