@@ -28,14 +28,16 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse.csgraph import breadth_first_order, shortest_path
+from scipy.sparse.csgraph import breadth_first_order
 
 from mlmdp_marl.online import SUBTASK_PARTITIONS, FactorPair
 
 __all__ = [
     "PARTITIONS",
     "farthest_point_seeds",
+    "hop_distances",
     "known_graph",
     "match_labels",
     "medoid_partition",
@@ -73,8 +75,50 @@ def quotient_graph(graph: sp.csr_array, labels: np.ndarray, n_labels: int) -> sp
     return quotient
 
 
-def _distances(graph: sp.csr_array, source: int) -> np.ndarray:
-    return shortest_path(graph, method="D", unweighted=True, directed=False, indices=int(source))
+@njit(cache=True)
+def _hops_from(indptr: np.ndarray, indices: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """Breadth-first hop distances from each source over a symmetric CSR graph, (len(sources),
+    n) float64, inf where a source does not reach: the one distance rule of this module."""
+    n = indptr.size - 1
+    out = np.full((sources.size, n), np.inf)
+    queue = np.empty(n, dtype=np.int64)
+    for row in range(sources.size):
+        distance = out[row]
+        head, tail = 0, 1
+        queue[0] = sources[row]
+        distance[sources[row]] = 0.0
+        while head < tail:
+            node = queue[head]
+            head += 1
+            step = distance[node] + 1.0
+            for e in range(indptr[node], indptr[node + 1]):
+                other = indices[e]
+                if distance[other] == np.inf:
+                    distance[other] = step
+                    queue[tail] = other
+                    tail += 1
+    return out
+
+
+def _undirected(graph: sp.csr_array) -> sp.csr_array:
+    """The graph's edges in both directions (as ``directed=False`` reads them), int64 CSR."""
+    pattern = sp.csr_array(graph, dtype=np.float64)
+    pattern = sp.csr_array((pattern + pattern.T) != 0)
+    pattern.indptr = pattern.indptr.astype(np.int64)
+    pattern.indices = pattern.indices.astype(np.int64)
+    return pattern
+
+
+def hop_distances(graph: sp.csr_array, sources: object) -> np.ndarray:
+    """Breadth-first hop distances over ``graph`` read as undirected from each of ``sources``,
+    shape (len(sources), n), inf where unreached."""
+    undirected = _undirected(graph)
+    sources = np.atleast_1d(np.asarray(sources, dtype=np.int64))
+    return _hops_from(undirected.indptr, undirected.indices, sources)
+
+
+def _distances(undirected: sp.csr_array, source: int) -> np.ndarray:
+    return _hops_from(undirected.indptr, undirected.indices, np.array([source]))[0]
 
 
 def farthest_point_seeds(graph: sp.csr_array, k: int, ids: np.ndarray) -> np.ndarray:
@@ -99,6 +143,7 @@ def farthest_point_seeds(graph: sp.csr_array, k: int, ids: np.ndarray) -> np.nda
         candidates = np.flatnonzero(far == best)
         return int(candidates[np.argmin(rank[candidates])])
 
+    graph = _undirected(graph)
     start = int(np.argmin(rank))
     first = farthest(_distances(graph, start))
     seeds = [first]
@@ -119,9 +164,7 @@ def voronoi_labels(graph: sp.csr_array, seeds: np.ndarray) -> np.ndarray:
     n = graph.shape[0]
     if seeds.size == 0:
         return np.zeros(n, dtype=np.int64)
-    distance = shortest_path(
-        graph, method="D", unweighted=True, directed=False, indices=np.asarray(seeds)
-    )
+    distance = hop_distances(graph, seeds)
     labels = np.argmin(distance, axis=0).astype(np.int64)  # first minimum: earlier seed
     unreached = ~np.isfinite(distance.min(axis=0))
     if unreached.any():  # fewer seeds than components: whole components join seed 0's label
@@ -143,7 +186,7 @@ def _medoid(graph: sp.csr_array, members: np.ndarray, rank: np.ndarray) -> int:
     if members.size <= 2:
         return int(members[np.argmin(rank[members])])
     inside = graph[members][:, members]
-    distance = shortest_path(inside, method="D", unweighted=True, directed=False)
+    distance = hop_distances(inside, np.arange(members.size))
     distance[~np.isfinite(distance)] = members.size  # (cells are connected; safety)
     cost = distance.sum(axis=0)
     best = members[cost == cost.min()]

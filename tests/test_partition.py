@@ -241,3 +241,20 @@ def test_fig4_subtask_partition_reaches_the_lmdp_libraries_only(tmp_path):
     assert cli.main([*argv, "--out", str(plain)]) == 0
     resolved = read_results(plain)[1]["config"]["resolved_configs"]
     assert resolved["hier-weights"]["library"]["subtask_partition"] == default
+
+
+def test_hop_distances_equal_scipy_breadth_first_distances_on_random_graphs():
+    """The compiled breadth-first distances against scipy's unweighted shortest paths (the
+    graph read as undirected), including unreached nodes."""
+    from scipy.sparse.csgraph import shortest_path
+
+    from shared_library.partition import hop_distances
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 9, 40):
+        dense = (rng.random((n, n)) < 3.0 / max(n, 1)).astype(np.int8)  # directed, sparse
+        np.fill_diagonal(dense, 0)
+        graph = sp.csr_array(dense)
+        sources = rng.choice(n, size=min(n, 5), replace=False)
+        want = shortest_path(graph, method="D", unweighted=True, directed=False, indices=sources)
+        np.testing.assert_array_equal(hop_distances(graph, sources), want)
