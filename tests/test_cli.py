@@ -73,12 +73,18 @@ def test_plot_of_a_directory_without_results_fails_clearly(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("arguments", "message"),
     [
-        (["toy", "--backend", "dask"], "invalid choice: 'dask'"),
+        (
+            ["toy", "--backend", "dask"],
+            "--backend: expected one of 'serial', 'process', 'ray'; got 'dask'",
+        ),
         (["toy", "--runs", "0"], "expected a positive integer"),
         (["toy", "--jobs", "two"], "expected a positive integer"),
         (["toy", "--seed", "-1"], "expected a non-negative integer"),
-        (["reproduce", "fig5"], "invalid choice: 'fig5'"),
-        (["teleport"], "invalid choice: 'teleport'"),
+        (["reproduce", "fig5"], "expected one of 'fig3', 'fig4'; got 'fig5'"),
+        (
+            ["teleport"],
+            "COMMAND: expected one of 'forage', 'reproduce', 'toy', 'trace', 'plot'; got 'teleport'",
+        ),
         ([], "required: COMMAND"),
     ],
     ids=["backend", "runs", "jobs", "seed", "figure", "command", "no-command"],

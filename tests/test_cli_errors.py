@@ -105,6 +105,18 @@ CASES = {
         "expected no --rooms with --layout",
         "got --rooms 3",
     ),
+    "forage-unknown-partition": (
+        ["forage", "--subtask-partition", "louvain"],
+        "--subtask-partition",
+        "one of 'none', 'voronoi', 'medoids'",
+        "got 'louvain'",
+    ),
+    "fig4-unknown-partition": (
+        ["reproduce", "fig4", "--subtask-partition", "louvain"],
+        "--subtask-partition",
+        "one of 'none', 'voronoi', 'medoids'",
+        "got 'louvain'",
+    ),
     "forage-map-library-birth-scope": (
         ["forage", "--library", "map", "--birth-scope", "forager"],
         "--birth-scope",

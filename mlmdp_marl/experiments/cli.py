@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -120,11 +121,20 @@ class UsageExit(SystemExit):
         return self.message
 
 
+_INVALID_CHOICE = re.compile(r"(argument [^:]+: )invalid choice: (.+) \(choose from (.+)\)")
+
+
 class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line: ``PROG: error: MESSAGE (see PROG --help)``,
     exiting with status 2 (:class:`UsageExit`)."""
 
     def error(self, message: str):
+        # argparse's "invalid choice: 'x' (choose from ...)" in the package's "expected ...;
+        # got ..." form, as every other usage error
+        found = _INVALID_CHOICE.fullmatch(message)
+        if found:
+            argument, given, choices = found.groups()
+            message = f"{argument}expected one of {choices}; got {given}"
         line = f"{self.prog}: error: {message} (see {self.prog} --help)"
         print(line, file=sys.stderr)
         raise UsageExit(line)
