@@ -83,7 +83,8 @@ def test_plot_of_a_directory_without_results_fails_clearly(tmp_path, capsys):
         (["reproduce", "fig5"], "expected one of 'fig3', 'fig4'; got 'fig5'"),
         (
             ["teleport"],
-            "COMMAND: expected one of 'forage', 'reproduce', 'toy', 'trace', 'plot'; got 'teleport'",
+            "COMMAND: expected one of 'forage', 'reproduce', 'toy', 'trace', 'plot'; "
+            "got 'teleport'",
         ),
         ([], "required: COMMAND"),
     ],
