@@ -52,7 +52,7 @@ __all__ = [
 BIRTH_SCOPES = ("library", "creator", "creator_block", "forager", "visits")
 """The values of ``OnlineConfig.birth_scope``."""
 
-SUBTASK_PARTITIONS = ("none", "voronoi", "medoids")
+SUBTASK_PARTITIONS = ("none", "voronoi", "medoids", "communities")
 """The values of ``OnlineConfig.subtask_partition`` (:mod:`shared_library.partition`)."""
 
 _FLOOR = 1e-300
@@ -135,12 +135,23 @@ class OnlineConfig:
             and their number, not of who found which state first; the birth rule still says
             when a subtask is born. "medoids": the same, with the seeds then moved to their
             cells' medoids (graph k-medoids iterations) so the cells follow doors better.
+            "communities": layer 0's cells are the communities of the known map under the
+            constant Potts model (``partition_resolution``; rooms joined by doors, large
+            open areas cut into pieces), and their number is the number of layer-0
+            subtasks: a subtask is born when the known map gains a community, not every
+            k^0 discoveries (the layers above keep the genesis rule and Voronoi cells).
             "none" (the default before): the birth rule's birth blocks at layer 0, birth
             blocks of k^l consecutive rows above; such subtasks can hold mass in distant
             places, which got lone foragers stuck on long corridors and made sharing cost on
             grids (docs/issue14.md, docs/RESULTS.md).
         partition_floor: with a ``subtask_partition``, D's entries outside a subtask's
             cell when it is seeded (1 inside), so the KL updates can move cell boundaries.
+        partition_resolution: with ``subtask_partition="communities"``, the constant Potts
+            model's resolution gamma: two regions of a and b states joined by e edges are
+            separate cells when e < gamma a b, and an open square of side L stays whole
+            when about L^3 <= 4 / gamma. 0.02 = 1 / (2 k^0) with the default k^0 = 25:
+            rooms of 9 or more states joined by one door are separate, open squares up to
+            side ~6 whole (:func:`shared_library.partition.community_labels`).
         higher_interval: with a ``buffer_size``, library steps between re-estimates of the
             higher layers from the buffer.
         buffer_size: transitions kept for the higher-layer estimate (docs/algorithm.md,
@@ -178,6 +189,7 @@ class OnlineConfig:
     birth_scope: str = "library"
     subtask_partition: str = "voronoi"
     partition_floor: float = 0.05
+    partition_resolution: float = 0.02
     higher_interval: int = 10
     buffer_size: int | None = None
     subtask_support: str = "any"
@@ -226,6 +238,16 @@ class OnlineConfig:
             or not 0 <= self.partition_floor <= 1
         ):
             raise ValueError(f"partition_floor must lie in [0, 1]; got {self.partition_floor!r}")
+        if (
+            isinstance(self.partition_resolution, bool)
+            or not isinstance(self.partition_resolution, (int, float, np.number))
+            or not np.isfinite(self.partition_resolution)
+            or self.partition_resolution <= 0
+        ):
+            raise ValueError(
+                "partition_resolution must be a finite number > 0; got "
+                f"{self.partition_resolution!r}"
+            )
         for name in ("nmf_threshold", "nmf_tolerance"):
             value = getattr(self, name)
             if (

@@ -137,6 +137,11 @@ class SharedTaskLibrary:
         self._partition: list[np.ndarray | None] = [None] * n_genesis
         self._partition_graph: list[tuple | None] = [None] * n_genesis
         self._partition_cells: list[tuple | None] = [None] * n_genesis  # (graph and k, cells)
+        # subtask_partition "communities": (graph key, communities) of the last build's known
+        # map, and the forager whose discovery came last (credited with the subtasks born
+        # when the map gains communities)
+        self._communities: tuple | None = None
+        self._last_finder: str | None = None
         # the schedule (see commit)
         self._pending: dict[str, list[Experience]] = {}
         self._step = 0
@@ -439,9 +444,36 @@ class SharedTaskLibrary:
 
     # ----------------------------------------------------------------- births
     def _discover(self, agent: str, state: int) -> None:
-        """``agent`` discovered ``state`` (the birth rule says whether a subtask is born)."""
+        """``agent`` discovered ``state`` (the birth rule says whether a subtask is born;
+        with community cells, subtasks are born at the next build, :meth:`_born_cells`)."""
+        if self._cells_born():
+            self._last_finder = agent
+            return
         if self._subtask_counts and self._birth.discover(agent, state):
             self._born(0, agent)
+
+    def _cells_born(self) -> bool:
+        """True if layer-0 subtasks are born from the known map's communities (not given
+        rooms, not the birth rule's count)."""
+        return self.config.subtask_partition == "communities" and self._birth.refined
+
+    def _born_cells(self, base: LayerModel) -> None:
+        """Community cells: one layer-0 subtask born (credited to the last finder) for each
+        community of the known map beyond the subtasks born so far. Subtasks are never
+        unborn: when communities merge as the map grows, the partition cuts the largest
+        cells to keep one cell per subtask (:func:`partition.community_partition`)."""
+        if not self._subtask_counts:
+            return
+        graph, ids = self._layer_graph(0, base, [base])
+        key = (ids.tobytes(), graph.indptr.tobytes(), graph.indices.tobytes())
+        if self._communities is None or self._communities[0] != key:
+            labels = partition.community_labels(graph, ids, self.config.partition_resolution)
+            self._communities = (key, labels)
+        labels = self._communities[1]
+        count = int(labels.max()) + 1 if labels.size else 0
+        finder = self._last_finder if self._last_finder is not None else self._agents[0]
+        while self._subtask_counts[0] < count:
+            self._born(0, finder)
 
     def _born(self, layer: int, agent: str) -> None:
         """A subtask of ``layer`` was born from ``agent``'s experience; above layer 0 a subtask
@@ -547,6 +579,8 @@ class SharedTaskLibrary:
         """
         cfg = self.config
         restoring = saved_layers is not None
+        if not restoring and layers and self._cells_born():
+            self._born_cells(layers[0])
         for layer in range(cfg.n_layers - 1):
             if layer >= len(layers) or (restoring and len(layers) >= saved_layers):
                 break
@@ -665,12 +699,20 @@ class SharedTaskLibrary:
                 return old  # already seeded on them (and maybe refined since)
             labels = cached[1]
         else:
-            cells = (
-                partition.medoid_partition
-                if self.config.subtask_partition == "medoids"
-                else partition.voronoi_partition
-            )
-            labels = cells(graph, n_subtasks, ids)
+            rule = self.config.subtask_partition
+            if rule == "communities" and layer == 0:
+                communities = self._communities
+                labels = partition.community_partition(
+                    graph,
+                    n_subtasks,
+                    ids,
+                    self.config.partition_resolution,
+                    labels=communities[1] if communities is not None else None,
+                )
+            elif rule == "medoids":
+                labels = partition.medoid_partition(graph, n_subtasks, ids)
+            else:
+                labels = partition.voronoi_partition(graph, n_subtasks, ids)
             self._partition_cells[layer] = (key, labels)
         previous_D = old.subtask_factor if old is not None and old.n_subtasks else None
         labels = partition.match_labels(labels, previous_D, n_subtasks)

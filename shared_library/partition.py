@@ -30,12 +30,14 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse.csgraph import breadth_first_order
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from mlmdp_marl.online import SUBTASK_PARTITIONS, FactorPair
 
 __all__ = [
     "PARTITIONS",
+    "community_labels",
+    "community_partition",
     "farthest_point_seeds",
     "hop_distances",
     "known_graph",
@@ -244,3 +246,210 @@ def partition_factors(labels: np.ndarray, k: int, floor: float) -> FactorPair:
     D = np.full((n, k), float(floor))
     D[np.arange(n), labels] = 1.0
     return FactorPair(D, D.T.copy())
+
+
+# ----------------------------------------------------------------------------- communities
+@njit(cache=True)
+def _potts_moves(
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    weights: np.ndarray,
+    sizes: np.ndarray,
+    order: np.ndarray,
+    rank: np.ndarray,
+    resolution: float,
+    label: np.ndarray,
+) -> bool:
+    """Local moving for the constant Potts model, in place on ``label`` (each node's
+    community, named by a node index): each node, in ``order``, joins the community (of its
+    neighbours, or its own) that gains the most, until a sweep moves none; True if any moved.
+
+    Moving node i (size n_i) into community C gains ``e(i, C) - resolution n_i N_C`` (e: edge
+    weight from i to C, N_C: C's size without i). A node moves only for a strict gain over
+    staying; ties between destinations go to the community whose name has the smallest
+    ``rank``; a node whose stay is a loss leaves alone when the community named after it is
+    empty. Every move raises the model's score, so the sweeps end."""
+    n = sizes.size
+    total = np.zeros(n)
+    for i in range(n):
+        total[label[i]] += sizes[i]
+    link = np.zeros(n)
+    seen_by = np.full(n, -1)
+    touched = np.empty(n, dtype=np.int64)
+    any_moved = False
+    moved = True
+    while moved:
+        moved = False
+        for i in order:
+            own = label[i]
+            count = 0
+            for e in range(indptr[i], indptr[i + 1]):
+                j = indices[e]
+                if j == i:
+                    continue
+                c = label[j]
+                if seen_by[c] != i:
+                    seen_by[c] = i
+                    link[c] = 0.0
+                    touched[count] = c
+                    count += 1
+                link[c] += weights[e]
+            total[own] -= sizes[i]
+            stay = (link[own] if seen_by[own] == i else 0.0) - resolution * sizes[i] * total[own]
+            best, gain = own, stay
+            for t in range(count):
+                c = touched[t]
+                if c == own:
+                    continue
+                g = link[c] - resolution * sizes[i] * total[c]
+                if g > gain or (g == gain and best != own and rank[c] < rank[best]):
+                    best, gain = c, g
+            if gain < 0.0 and best == own and own != i and total[i] == 0.0:
+                best = i  # alone is better than a community it does not fit
+            total[best] += sizes[i]
+            if best != own:
+                label[i] = best
+                moved = True
+                any_moved = True
+    return any_moved
+
+
+def _moves(level: sp.csr_array, sizes, key, resolution, label) -> bool:
+    """:func:`_potts_moves` over ``level`` in the order of ``key`` (ties by ``key`` too)."""
+    order = np.argsort(key, kind="stable").astype(np.int64)
+    rank = np.empty(key.size, dtype=np.int64)
+    rank[order] = np.arange(key.size)
+    return _potts_moves(
+        level.indptr.astype(np.int64),
+        level.indices.astype(np.int64),
+        np.ascontiguousarray(level.data, dtype=np.float64),
+        np.ascontiguousarray(sizes, dtype=np.float64),
+        order,
+        rank,
+        float(resolution),
+        label,
+    )
+
+
+def _named_by_smallest(labels: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Each node's community named by its member with the smallest id (a node index)."""
+    _, dense = np.unique(labels, return_inverse=True)
+    best = np.full(int(dense.max()) + 1, -1, dtype=np.int64)
+    for node in np.argsort(ids, kind="stable")[::-1]:  # the smallest id writes last
+        best[dense[node]] = node
+    return best[dense]
+
+
+def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) -> np.ndarray:
+    """Communities of the known graph by the constant Potts model (Traag et al. 2011), with
+    Louvain's moving and aggregation (Blondel et al. 2008): labels in ``[0, m)``, shape (n,).
+
+    The model scores a partition by the edges inside its cells minus ``resolution`` times the
+    pairs of nodes in each cell, so two regions of a and b nodes joined by e edges stay apart
+    when ``e < resolution a b`` (whatever the size of the rest of the graph: no resolution
+    limit), and an open square region of side L stays whole when about ``L**3 <= 4 /
+    resolution``. Rooms joined by doors become cells; large open areas are cut into pieces.
+
+    After the aggregation levels, single nodes move again and cells are split into their
+    connected parts until neither changes anything, so every cell is connected and no single
+    node's move raises the score. Deterministic and a function of the graph and ``ids``
+    alone: nodes move in the order of their ids, ties go to the community of the smallest
+    id, and cells are numbered by their smallest id.
+    """
+    ids = np.asarray(ids, dtype=np.int64)
+    n = graph.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    undirected = sp.csr_array(_undirected(graph), dtype=np.float64)
+    undirected.setdiag(0)
+    undirected.eliminate_zeros()
+    undirected.sort_indices()
+    member = np.arange(n)
+    sizes = np.ones(n)
+    key = ids.copy()
+    level = undirected
+    while True:  # Louvain levels: move, then merge each community into one node
+        label = np.arange(level.shape[0])
+        _moves(level, sizes, key, resolution, label)
+        _, merged = np.unique(label, return_inverse=True)
+        m = int(merged.max()) + 1
+        if m == level.shape[0]:
+            break
+        member = merged[member]
+        into = sp.csr_array(
+            (np.ones(level.shape[0]), (merged, np.arange(level.shape[0]))),
+            shape=(m, level.shape[0]),
+        )
+        level = sp.csr_array(into @ level @ into.T)
+        level.setdiag(0)
+        level.eliminate_zeros()
+        level.sort_indices()
+        sizes = np.bincount(merged, weights=sizes, minlength=m)
+        smallest = np.full(m, np.iinfo(np.int64).max)
+        np.minimum.at(smallest, merged, key)
+        key = smallest
+    label = _named_by_smallest(member, ids)
+    ones = np.ones(n)
+    while True:  # single nodes again, and connected cells, until both hold
+        _moves(undirected, ones, ids, resolution, label)
+        split = _named_by_smallest(_connected_parts(undirected, label), ids)
+        if np.array_equal(split, label):
+            break
+        label = split
+    first = np.unique(label)  # node names; number the cells by their names' ids
+    number = np.empty(n, dtype=np.int64)
+    number[first[np.argsort(ids[first], kind="stable")]] = np.arange(first.size)
+    return number[label]
+
+
+def _connected_parts(graph: sp.csr_array, labels: np.ndarray) -> np.ndarray:
+    """Each node's connected part of its cell (a component label)."""
+    coo = sp.coo_array(graph)
+    inside = labels[coo.row] == labels[coo.col]
+    n = labels.size
+    within = sp.csr_array(
+        (np.ones(int(inside.sum())), (coo.row[inside], coo.col[inside])), shape=(n, n)
+    )
+    return connected_components(within, directed=False)[1]
+
+
+def community_partition(
+    graph: sp.csr_array,
+    k: int,
+    ids: np.ndarray,
+    resolution: float,
+    labels: np.ndarray | None = None,
+) -> np.ndarray:
+    """Labels in ``[0, k)``: the :func:`community_labels` cells when there are k of them;
+    with fewer cells than k (cells merged as the map grew after their subtasks were born), the
+    largest cell is cut in two by :func:`voronoi_partition` inside it until there are k; with
+    more, the smallest cell joins its neighbour cell with the most edges to it (ties: the
+    smaller label) until there are k. ``labels``: the graph's :func:`community_labels`,
+    when the caller has them."""
+    if labels is None:
+        labels = community_labels(graph, ids, resolution)
+    labels = np.array(labels, dtype=np.int64)
+    ids = np.asarray(ids, dtype=np.int64)
+    count = int(labels.max()) + 1 if labels.size else 0
+    k = int(min(k, graph.shape[0]))
+    undirected = _undirected(graph)
+    while count < k:
+        sizes = np.bincount(labels, minlength=count)
+        big = int(np.argmax(sizes))  # ties: the smaller label
+        if sizes[big] < 2:
+            break
+        members = np.flatnonzero(labels == big)
+        halves = voronoi_partition(undirected[members][:, members], 2, ids[members])
+        labels[members[halves == 1]] = count
+        count += 1
+    while count > max(k, 1):
+        sizes = np.bincount(labels, minlength=count)
+        small = int(np.argmin(sizes))
+        coo = sp.coo_array(undirected)
+        out = (labels[coo.row] == small) & (labels[coo.col] != small)
+        links = np.bincount(labels[coo.col[out]], minlength=count)
+        target = int(np.argmax(links)) if links.any() else (1 if small == 0 else 0)
+        labels[labels == small] = target
+        labels[labels > small] -= 1
+        count -= 1
+    return labels

@@ -292,6 +292,7 @@ def _header(library: SharedTaskLibrary) -> dict:
         "subtask_rooms_sha256": _sha256_array(library._rooms),
         **birth.to_state(),
         "partition": [None if p is None else p.tolist() for p in library._partition],
+        "last_finder": library._last_finder,
         "nmf_memo": [
             None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
             for m in library._nmf_memo
@@ -501,6 +502,7 @@ def _restore(library: SharedTaskLibrary, header: dict, arrays) -> None:
         library._partition = [
             None if entry is None else np.array(entry, dtype=np.int64) for entry in cells
         ]
+    library._last_finder = header.get("last_finder")
     library._step = header["step"]
     library._last_rebuild = header["last_rebuild"]
     library._last_nmf = header["last_nmf"]
@@ -562,6 +564,9 @@ def validate_content(
     agents = fields.names("agents", header["agents"], distinct=True)
     map_only = fields.names("map_only", header.get("map_only", []), allowed=agents)
     full = [a for a in agents if a not in map_only]
+    finder = header.get("last_finder")
+    if finder is not None and finder not in agents:
+        raise fields.fail("last_finder", f"None or one of the agents {agents}", repr(finder))
     # the map
     seen = fields.states("seen", n)
     values, first = np.unique(seen, return_index=True)
@@ -614,6 +619,7 @@ def validate_content(
         n_genesis
         and not rooms
         and config.birth_scope in ("library", "creator", "creator_block")
+        and config.subtask_partition != "communities"  # births from the map's communities
         and subtasks[0] * factors[0] + counter[0] != seen.size
     ):
         raise fields.fail(
