@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.sparse.csgraph import breadth_first_order
 
 from mlmdp_marl.online import SUBTASK_PARTITIONS, FactorPair
 
@@ -314,15 +314,17 @@ def _potts_moves(
     return any_moved
 
 
-def _moves(level: sp.csr_array, sizes, key, resolution, label) -> bool:
-    """:func:`_potts_moves` over ``level`` in the order of ``key`` (ties by ``key`` too)."""
+def _moves(level: tuple, sizes, key, resolution, label) -> bool:
+    """:func:`_potts_moves` over the CSR arrays ``level`` in the order of ``key`` (ties by
+    ``key`` too)."""
     order = np.argsort(key, kind="stable").astype(np.int64)
     rank = np.empty(key.size, dtype=np.int64)
     rank[order] = np.arange(key.size)
+    indptr, indices, data = level
     return _potts_moves(
-        level.indptr.astype(np.int64),
-        level.indices.astype(np.int64),
-        np.ascontiguousarray(level.data, dtype=np.float64),
+        indptr,
+        indices,
+        data,
         np.ascontiguousarray(sizes, dtype=np.float64),
         order,
         rank,
@@ -331,13 +333,90 @@ def _moves(level: sp.csr_array, sizes, key, resolution, label) -> bool:
     )
 
 
-def _named_by_smallest(labels: np.ndarray, ids: np.ndarray) -> np.ndarray:
+@njit(cache=True)
+def _aggregate(indptr, indices, data, merged, m):
+    """The graph of communities: an edge of summed weight between communities a != b (CSR,
+    columns ascending), from a symmetric CSR graph and each node's community ``merged``."""
+    n = merged.size
+    start = np.zeros(m + 1, dtype=np.int64)
+    for i in range(n):
+        start[merged[i] + 1] += 1
+    for a in range(m):
+        start[a + 1] += start[a]
+    members = np.empty(n, dtype=np.int64)
+    fill = start[:-1].copy()
+    for i in range(n):
+        members[fill[merged[i]]] = i
+        fill[merged[i]] += 1
+    acc = np.zeros(m)
+    mark = np.full(m, -1)
+    touched = np.empty(m, dtype=np.int64)
+    out_indptr = np.zeros(m + 1, dtype=np.int64)
+    out_indices = np.empty(indices.size, dtype=np.int64)
+    out_data = np.empty(indices.size)
+    nnz = 0
+    for a in range(m):
+        count = 0
+        for p in range(start[a], start[a + 1]):
+            i = members[p]
+            for e in range(indptr[i], indptr[i + 1]):
+                b = merged[indices[e]]
+                if b == a:
+                    continue
+                if mark[b] != a:
+                    mark[b] = a
+                    acc[b] = 0.0
+                    touched[count] = b
+                    count += 1
+                acc[b] += data[e]
+        row = np.sort(touched[:count])
+        for t in range(count):
+            out_indices[nnz] = row[t]
+            out_data[nnz] = acc[row[t]]
+            nnz += 1
+        out_indptr[a + 1] = nnz
+    return out_indptr, out_indices[:nnz], out_data[:nnz]
+
+
+@njit(cache=True)
+def _connected_parts(indptr, indices, labels):
+    """Each node's connected part of its cell: a component number per node, (n,)."""
+    n = labels.size
+    part = np.full(n, -1, dtype=np.int64)
+    queue = np.empty(n, dtype=np.int64)
+    count = 0
+    for root in range(n):
+        if part[root] >= 0:
+            continue
+        part[root] = count
+        head, tail = 0, 1
+        queue[0] = root
+        while head < tail:
+            node = queue[head]
+            head += 1
+            for e in range(indptr[node], indptr[node + 1]):
+                other = indices[e]
+                if part[other] < 0 and labels[other] == labels[node]:
+                    part[other] = count
+                    queue[tail] = other
+                    tail += 1
+        count += 1
+    return part
+
+
+@njit(cache=True)
+def _named_by_smallest(labels, ids):
     """Each node's community named by its member with the smallest id (a node index)."""
-    _, dense = np.unique(labels, return_inverse=True)
-    best = np.full(int(dense.max()) + 1, -1, dtype=np.int64)
-    for node in np.argsort(ids, kind="stable")[::-1]:  # the smallest id writes last
-        best[dense[node]] = node
-    return best[dense]
+    n = labels.size
+    best = np.full(n, -1, dtype=np.int64)  # per label value (labels are < n)
+    for node in range(n):
+        c = labels[node]
+        if best[c] < 0 or ids[node] < ids[best[c]]:
+            best[c] = node
+    out = np.empty(n, dtype=np.int64)
+    for node in range(n):
+        out[node] = best[labels[node]]
+    return out
 
 
 def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) -> np.ndarray:
@@ -356,7 +435,7 @@ def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) ->
     alone: nodes move in the order of their ids, ties go to the community of the smallest
     id, and cells are numbered by their smallest id.
     """
-    ids = np.asarray(ids, dtype=np.int64)
+    ids = np.ascontiguousarray(ids, dtype=np.int64)
     n = graph.shape[0]
     if n == 0:
         return np.zeros(0, dtype=np.int64)
@@ -364,26 +443,24 @@ def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) ->
     undirected.setdiag(0)
     undirected.eliminate_zeros()
     undirected.sort_indices()
+    base = (
+        undirected.indptr.astype(np.int64),
+        undirected.indices.astype(np.int64),
+        np.ascontiguousarray(undirected.data, dtype=np.float64),
+    )
     member = np.arange(n)
     sizes = np.ones(n)
     key = ids.copy()
-    level = undirected
+    level = base
     while True:  # Louvain levels: move, then merge each community into one node
-        label = np.arange(level.shape[0])
+        label = np.arange(key.size)
         _moves(level, sizes, key, resolution, label)
         _, merged = np.unique(label, return_inverse=True)
         m = int(merged.max()) + 1
-        if m == level.shape[0]:
+        if m == key.size:
             break
         member = merged[member]
-        into = sp.csr_array(
-            (np.ones(level.shape[0]), (merged, np.arange(level.shape[0]))),
-            shape=(m, level.shape[0]),
-        )
-        level = sp.csr_array(into @ level @ into.T)
-        level.setdiag(0)
-        level.eliminate_zeros()
-        level.sort_indices()
+        level = _aggregate(*level, merged, m)
         sizes = np.bincount(merged, weights=sizes, minlength=m)
         smallest = np.full(m, np.iinfo(np.int64).max)
         np.minimum.at(smallest, merged, key)
@@ -391,8 +468,8 @@ def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) ->
     label = _named_by_smallest(member, ids)
     ones = np.ones(n)
     while True:  # single nodes again, and connected cells, until both hold
-        _moves(undirected, ones, ids, resolution, label)
-        split = _named_by_smallest(_connected_parts(undirected, label), ids)
+        _moves(base, ones, ids, resolution, label)
+        split = _named_by_smallest(_connected_parts(base[0], base[1], label), ids)
         if np.array_equal(split, label):
             break
         label = split
@@ -400,17 +477,6 @@ def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) ->
     number = np.empty(n, dtype=np.int64)
     number[first[np.argsort(ids[first], kind="stable")]] = np.arange(first.size)
     return number[label]
-
-
-def _connected_parts(graph: sp.csr_array, labels: np.ndarray) -> np.ndarray:
-    """Each node's connected part of its cell (a component label)."""
-    coo = sp.coo_array(graph)
-    inside = labels[coo.row] == labels[coo.col]
-    n = labels.size
-    within = sp.csr_array(
-        (np.ones(int(inside.sum())), (coo.row[inside], coo.col[inside])), shape=(n, n)
-    )
-    return connected_components(within, directed=False)[1]
 
 
 def community_partition(
