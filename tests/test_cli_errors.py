@@ -108,13 +108,13 @@ CASES = {
     "forage-unknown-partition": (
         ["forage", "--subtask-partition", "louvain"],
         "--subtask-partition",
-        "one of 'none', 'voronoi', 'medoids'",
+        "one of 'none', 'voronoi', 'medoids', 'communities'",
         "got 'louvain'",
     ),
     "fig4-unknown-partition": (
         ["reproduce", "fig4", "--subtask-partition", "louvain"],
         "--subtask-partition",
-        "one of 'none', 'voronoi', 'medoids'",
+        "one of 'none', 'voronoi', 'medoids', 'communities'",
         "got 'louvain'",
     ),
     "forage-map-library-birth-scope": (

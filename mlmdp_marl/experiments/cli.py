@@ -216,9 +216,10 @@ def add_partition_argument(parser: argparse.ArgumentParser) -> None:
         default=OnlineConfig().subtask_partition,
         choices=SUBTASK_PARTITIONS,
         help="how the LMDP libraries seed their subtask factors (OnlineConfig."
-        f"subtask_partition; default {OnlineConfig().subtask_partition}): voronoi (on a "
-        "partition of the known map), medoids (the same, seeds moved to medoids), none (on "
-        "the birth blocks of discovery order, the default before 2026-12-20)",
+        f"subtask_partition; default {OnlineConfig().subtask_partition}): communities "
+        "(layer-0 cells are the known map's communities, one subtask each), voronoi (on a "
+        "partition of the known map into as many cells as subtasks), medoids (the same, "
+        "seeds moved to medoids), none (on the birth blocks of discovery order)",
     )
 
 
