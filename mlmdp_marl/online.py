@@ -127,7 +127,14 @@ class OnlineConfig:
             grows its own hierarchy on a map learned from everyone). With one forager (and no
             map-only member) all five are the same, bit for bit.
         subtask_partition: how the factors of the layers with subtasks are seeded.
-            "voronoi" (the default since 2026-12-20): on a partition of the layer's known graph
+            "communities" (the default, CHANGELOG.md; measured in docs/RESULTS.md): layer 0's
+            cells are the communities of the known map under the constant Potts model
+            (``partition_resolution``; rooms joined by doors, large open areas cut into
+            pieces), and their number is the number of layer-0 subtasks: a subtask is born
+            when the known map gains a community, not every k^0 discoveries (``birth_scope``
+            then only says whose discovery it was); the layers above keep the genesis rule
+            and Voronoi cells on the graph of adjacent subtasks.
+            "voronoi" (the default from a4e7946 on): on a partition of the layer's known graph
             into as many connected cells as it has subtasks (farthest-point seeds,
             breadth-first Voronoi cells); the factors are re-seeded on the cells whenever the
             partition changes and refined by the KL updates from there
@@ -135,11 +142,6 @@ class OnlineConfig:
             and their number, not of who found which state first; the birth rule still says
             when a subtask is born. "medoids": the same, with the seeds then moved to their
             cells' medoids (graph k-medoids iterations) so the cells follow doors better.
-            "communities": layer 0's cells are the communities of the known map under the
-            constant Potts model (``partition_resolution``; rooms joined by doors, large
-            open areas cut into pieces), and their number is the number of layer-0
-            subtasks: a subtask is born when the known map gains a community, not every
-            k^0 discoveries (the layers above keep the genesis rule and Voronoi cells).
             "none" (the default before): the birth rule's birth blocks at layer 0, birth
             blocks of k^l consecutive rows above; such subtasks can hold mass in distant
             places, which got lone foragers stuck on long corridors and made sharing cost on
@@ -187,7 +189,7 @@ class OnlineConfig:
     nmf_tolerance: float = 1e-4
     birth_boost: float = 2.0
     birth_scope: str = "library"
-    subtask_partition: str = "voronoi"
+    subtask_partition: str = "communities"
     partition_floor: float = 0.05
     partition_resolution: float = 0.02
     higher_interval: int = 10

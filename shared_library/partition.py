@@ -17,6 +17,11 @@ layer's known graph into as many connected cells as the layer has subtasks:
 5. the factors start from the cells (``D`` = 1 on the cell and ``floor`` elsewhere, ``W = D^T``)
    and the KL updates refine them from there.
 
+With ``"communities"`` (the default) layer 0's cells are instead the known map's communities
+under the constant Potts model (:func:`community_labels`, resolution
+``OnlineConfig.partition_resolution``), and the library births one layer-0 subtask per cell;
+steps 4 and 5 are the same, and the layers above use the Voronoi cells of steps 1-3.
+
 Ties are broken by ``ids`` (global state ids at layer 0; the smallest state id of each subtask's
 region above), never by discovery order or column names, so the partition is a function of the
 known graph and k alone: the same whichever forager found which state first. The library

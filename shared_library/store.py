@@ -712,7 +712,9 @@ def validate_content(
             fields.state_list(f"{name}[{agent!r}]", states, n)
 
     forager_states("visited")
-    block_rule = config.birth_scope in ("creator", "creator_block", "forager", "visits")
+    block_rule = config.birth_scope in ("creator", "creator_block", "forager", "visits") and (
+        config.subtask_partition != "communities"  # the map's cells, not blocks, make subtasks
+    )
     births = header.get("birth_states", [])
     if not isinstance(births, list) or (
         block_rule and not rooms and n_genesis and len(births) != subtasks[0]

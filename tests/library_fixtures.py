@@ -24,6 +24,7 @@ __all__ = [
     "MIXTURE",
     "MIXTURE_FORAGER",
     "SMALL_CONFIG",
+    "COMMUNITIES_CONFIG",
     "assert_snapshots_equal",
     "env_tables",
     "feed",
@@ -38,8 +39,14 @@ __all__ = [
 
 MAGIC = b"MLMDPLIB"
 
-# A config that grows a three-layer hierarchy within a few dozen steps on a 39-state env.
-SMALL_CONFIG = OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, nmf_interval_max=80)
+# A config that grows a three-layer hierarchy within a few dozen steps on a 39-state env: a
+# layer-0 subtask every 3 discoveries, on Voronoi cells (the default's community cells would
+# give the env's four rooms; COMMUNITIES_CONFIG below).
+SMALL_CONFIG = OnlineConfig(
+    genesis_factors=(3, 2), nmf_interval=20, nmf_interval_max=80, subtask_partition="voronoi"
+)
+# The same with the default subtask rule: one layer-0 subtask per community of the known map.
+COMMUNITIES_CONFIG = OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, nmf_interval_max=80)
 # The same in the paper's mixture form (Eq. 2) with accumulated higher-layer rewards: the
 # library's part and the foragers' part.
 MIXTURE, MIXTURE_FORAGER = split_settings(
@@ -47,6 +54,7 @@ MIXTURE, MIXTURE_FORAGER = split_settings(
         "genesis_factors": (3, 2),
         "nmf_interval": 20,
         "nmf_interval_max": 80,
+        "subtask_partition": "voronoi",
         "hierarchy": "mixture",
         "higher_reward": "accumulated",
         "novelty_sharpness": 1.0,

@@ -20,15 +20,19 @@ from mlmdp_marl.experiments.ablations import room_labels
 from mlmdp_marl.online import OnlineConfig
 from shared_library import SharedTaskLibrary
 
-CONFIGS = {
+CONFIGS = {  # the birth rules on Voronoi cells, given rooms, and the default community cells
     "library": SMALL_CONFIG,
-    "buffer": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, buffer_size=40),
-    "visits": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="visits"),
-    "forager": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="forager"),
-    "creator_block": OnlineConfig(
-        genesis_factors=(3, 2), nmf_interval=20, birth_scope="creator_block"
+    "buffer": OnlineConfig(
+        genesis_factors=(3, 2), nmf_interval=20, buffer_size=40, subtask_partition="voronoi"
     ),
+    **{
+        scope: OnlineConfig(
+            genesis_factors=(3, 2), nmf_interval=20, birth_scope=scope, subtask_partition="voronoi"
+        )
+        for scope in ("visits", "forager", "creator_block")
+    },
     "rooms": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20),
+    "communities": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20),
 }
 
 

@@ -217,7 +217,7 @@ def test_exploring_forager_covers_more_than_the_passive_walk() -> None:
 def test_subtasks_grow_with_steps_on_the_corridor() -> None:
     """Genesis with k = 4 at every layer; more subtasks at 1000 steps than at 250."""
     env = corridor_env(n_states=200)
-    config = OnlineConfig(genesis_factors=(4, 4, 4))
+    config = OnlineConfig(genesis_factors=(4, 4, 4), subtask_partition="voronoi")
     foragers, libraries = make_foragers("online", env, 0, config=config)
     library = libraries["forager_0"]
     observations, _ = env.reset(seed=0)

@@ -49,7 +49,7 @@ def new_library(tables, config=SMALL_CONFIG, agents=AGENTS):
 # --------------------------------------------------- genesis (docs/algorithm.md, section 6.2)
 @pytest.mark.parametrize("factors", [(3, 2), (4, 2, 2), (2,)])
 def test_genesis_is_count_driven_at_every_layer(tables, stream, factors) -> None:
-    config = OnlineConfig(genesis_factors=factors)
+    config = OnlineConfig(genesis_factors=factors, subtask_partition="voronoi")
     library = new_library(tables, config)
     checked = 0
     for step in stream:

@@ -81,7 +81,9 @@ def test_a_new_rule_is_one_class_and_one_registry_entry(monkeypatch):
 
     monkeypatch.setitem(BIRTH_RULES, "library", EverySecond)
     passive, moves, _ = env_tables(rooms_env(n_agents=1))
-    library = SharedTaskLibrary(passive, moves, OnlineConfig(), agents=["a"])
+    library = SharedTaskLibrary(
+        passive, moves, OnlineConfig(subtask_partition="voronoi"), agents=["a"]
+    )
     for state in range(10):  # stays: the states in order, each a transition it can make
         library.record("a", Experience(state, state, 0.0))
         library.commit()

@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 from library_fixtures import (
+    COMMUNITIES_CONFIG,
     MAGIC,
     SMALL_CONFIG,
     assert_snapshots_equal,
@@ -39,16 +40,24 @@ from shared_library.library import SCHEMA_VERSION
 TESTS = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(TESTS)
 
-CONFIGS = {
+CONFIGS = {  # the birth rules on Voronoi cells, and the default community cells
     "weights": SMALL_CONFIG,
-    "mixture": OnlineConfig(genesis_factors=(3, 2), mixture_basis=True, nmf_interval=20),
-    "shared-accumulated": OnlineConfig(genesis_factors=(4, 2, 2), higher_reward="accumulated"),
-    "forager-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="forager"),
-    "creator-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="creator"),
-    "creator-block-births": OnlineConfig(
-        genesis_factors=(3, 2), nmf_interval=20, birth_scope="creator_block"
+    "mixture": OnlineConfig(
+        genesis_factors=(3, 2), mixture_basis=True, nmf_interval=20, subtask_partition="voronoi"
     ),
-    "visits-births": OnlineConfig(genesis_factors=(3, 2), nmf_interval=20, birth_scope="visits"),
+    "shared-accumulated": OnlineConfig(
+        genesis_factors=(4, 2, 2), higher_reward="accumulated", subtask_partition="voronoi"
+    ),
+    **{
+        f"{scope.replace('_', '-')}-births": OnlineConfig(
+            genesis_factors=(3, 2), nmf_interval=20, birth_scope=scope, subtask_partition="voronoi"
+        )
+        for scope in ("forager", "creator", "creator_block", "visits")
+    },
+    "communities": COMMUNITIES_CONFIG,
+    "communities-visits": OnlineConfig(
+        genesis_factors=(3, 2), nmf_interval=20, birth_scope="visits"
+    ),
 }
 
 
@@ -551,7 +560,10 @@ def test_save_load_continue_equals_an_uninterrupted_library(
     tmp_path, tables, stream, name, stop
 ) -> None:
     library = continue_after_reload(tmp_path, tables, stream, CONFIGS[name], stop, stop + 120)
-    assert library.n_subtasks(0) >= 9 and len(library.view().layers) >= 3
+    if name.startswith("communities"):  # one subtask per room of the four
+        assert library.n_subtasks(0) == 4 and len(library.view().layers) >= 2
+    else:
+        assert library.n_subtasks(0) >= 9 and len(library.view().layers) >= 3
 
 
 @pytest.mark.parametrize("stop", [151, 228])

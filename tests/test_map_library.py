@@ -61,6 +61,7 @@ def test_visits_is_the_library_rule_with_held_back_rebuilds_and_a_buffer(growth,
                 refresh_growth=growth,
                 buffer_size=buffer,
                 birth_scope=scope,
+                subtask_partition="voronoi",
             ),
             agents=agents[:1],
         )

@@ -207,7 +207,7 @@ def reachable_arrays(root) -> list[tuple[str, tuple[int, ...]]]:
 def test_the_library_holds_no_states_squared_array_at_3000_states() -> None:
     env = rooms_env(n_agents=1, n_rooms=120, room_size=5)
     passive, moves, agents = env_tables(env)
-    config = OnlineConfig(nmf_iterations=2)
+    config = OnlineConfig(nmf_iterations=2, subtask_partition="voronoi")
     library = SharedTaskLibrary(passive, moves, config, agents=agents)
     order = bfs_order(passive, int(env.unwrapped.layout.start_states[0]))[:3000]
     for state in order:  # stays: the states in order, each a transition it can make

@@ -96,6 +96,7 @@ def corridor_run(
         nmf_interval=10,
         nmf_interval_max=10,
         state_reward=-0.1,  # our first corridor settings, not the rooms-tuned defaults
+        subtask_partition="none",  # the paper's genesis rule on birth blocks, as measured
     )
     behaviour = ForagerConfig(
         hierarchy=form,
