@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse as sp
 
-from mlmdp_marl.agents.config import ForagerConfig, split_settings
+from mlmdp_marl.agents.config import LEGACY_FORAGER_SETTINGS, ForagerConfig, split_settings
 from mlmdp_marl.online import FactorPair, OnlineConfig, build_base_layer
 
 if TYPE_CHECKING:
@@ -384,7 +384,10 @@ def load(
     try:
         library.forager_configs = {
             agent: ForagerConfig.from_dict(
-                {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+                {
+                    **LEGACY_FORAGER_SETTINGS,
+                    **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()},
+                }
             )
             for agent, values in header.get("forager_configs", {}).items()
         }

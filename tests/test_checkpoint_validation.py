@@ -499,3 +499,25 @@ def test_a_checkpoint_from_before_subtask_partition_loads_with_the_rule_it_was_g
     feed(b, stream)
     np.testing.assert_array_equal(a._factors[0].subtask_factor, b._factors[0].subtask_factor)
     assert a.version == b.version
+
+
+def test_a_forager_config_saved_before_novelty_form_loads_with_raw_counts(tmp_path):
+    """A saved forager config without ``novelty_form`` read raw counts: it loads with "count"
+    and its own sharpness, not with today's default form."""
+    from mlmdp_marl.agents.config import ForagerConfig
+
+    env = rooms_env(n_agents=1)
+    passive, moves, agents = env_tables(env)
+    library = SharedTaskLibrary(passive, moves, SMALL_CONFIG, agents=agents)
+    feed(library, random_walk_stream(passive, agents, 0, 60, seed=4))
+    saved = ForagerConfig(novelty_form="count", novelty_sharpness=3.0)
+    assert ForagerConfig().novelty_form != "count"  # the default moved on
+    path, old = tmp_path / "now.bin", tmp_path / "old.bin"
+    library.save(path, forager_configs={agents[0]: saved})
+
+    def forget_the_setting(header, arrays):
+        del header["forager_configs"][agents[0]]["novelty_form"]
+
+    edited_checkpoint(path, old, forget_the_setting)
+    assert SharedTaskLibrary.load(old).forager_configs == {agents[0]: saved}
+    assert SharedTaskLibrary.load(path).forager_configs == {agents[0]: saved}

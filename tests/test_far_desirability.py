@@ -11,11 +11,15 @@ import numpy as np
 import pytest
 
 from envs import grid_foraging_v0
+from mlmdp_marl.agents.config import ForagerConfig
 from mlmdp_marl.agents.hierarchical import HierarchicalForager
 from mlmdp_marl.experiments.ablations import reveal_map
 from mlmdp_marl.experiments.episodes import library_for
 from mlmdp_marl.forager_kernels import FLUSH_NATS, LOG_TOP, LOW_DESIRABILITY, range_scaled
 from mlmdp_marl.online import OnlineConfig
+
+# raw counts (hundreds of visits x beta_f 3 put the desirable copies hundreds of nats away)
+RAW_COUNTS = ForagerConfig(novelty_form="count", novelty_sharpness=3.0)
 
 LENGTH = 600
 CORRIDOR = "\n".join(["#" * (LENGTH + 2), "#S" + "." * (LENGTH - 1) + "#", "#" * (LENGTH + 2)])
@@ -77,7 +81,9 @@ def test_a_forager_far_from_novelty_walks_towards_it(condition: str) -> None:
     library = library_for(env, OnlineConfig())
     reveal_map(library, layout)
     agent = env.agents[0]
-    forager = HierarchicalForager(agent, layout.n_states, condition=condition, rng=0)
+    forager = HierarchicalForager(
+        agent, layout.n_states, condition=condition, config=RAW_COUNTS, rng=0
+    )
     start = layout.state_of(1, 60)
     forager.counts[: layout.state_of(1, 500)] = 400.0  # only the far end is novel
     env.unwrapped.positions[agent] = start
@@ -127,7 +133,9 @@ def test_a_far_forager_next_to_the_frontier_reads_z_once() -> None:
     view = library.view()
     base = view.layers[0]
     assert base.n_interior == 400 and base.frontier_desirability.max() > 0
-    forager = HierarchicalForager(agent, layout.n_states, condition="explore", rng=0)
+    forager = HierarchicalForager(
+        agent, layout.n_states, condition="explore", config=RAW_COUNTS, rng=0
+    )
     forager.counts[: layout.state_of(1, 300)] = 400.0  # novelty only near the frontier
     state = layout.state_of(1, 20)
     forager.act(np.int64(state), view)

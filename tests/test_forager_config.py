@@ -30,4 +30,4 @@ def test_every_novelty_form_round_trips_through_a_dict(form):
     config = ForagerConfig(novelty_form=form, novelty_sharpness=30.0)
     assert ForagerConfig.from_dict(config.to_dict()) == config
     assert config.to_dict()["novelty_form"] == form
-    assert ForagerConfig().novelty_form == "count"  # the default reads raw counts
+    assert ForagerConfig().novelty_form == "relative"  # the default: counts / their mean

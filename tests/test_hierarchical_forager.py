@@ -14,7 +14,7 @@ from library_fixtures import (
     run_loop,
 )
 
-from mlmdp_marl.agents import HierarchicalForager, split_settings
+from mlmdp_marl.agents import ForagerConfig, HierarchicalForager, split_settings
 from mlmdp_marl.agents.hierarchical import CONDITIONS
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.experiments.episodes import FLAT_KINDS, make_foragers, play_foragers
@@ -218,7 +218,8 @@ def test_subtasks_grow_with_steps_on_the_corridor() -> None:
     """Genesis with k = 4 at every layer; more subtasks at 1000 steps than at 250."""
     env = corridor_env(n_states=200)
     config = OnlineConfig(genesis_factors=(4, 4, 4), subtask_partition="voronoi")
-    foragers, libraries = make_foragers("online", env, 0, config=config)
+    behaviour = ForagerConfig(novelty_form="count", novelty_sharpness=3.0)  # slower coverage
+    foragers, libraries = make_foragers("online", env, 0, config=config, forager_config=behaviour)
     library = libraries["forager_0"]
     observations, _ = env.reset(seed=0)
     counts, done = {}, 0

@@ -12,7 +12,13 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["ForagerConfig", "FORAGER_FIELDS", "NOVELTY_FORMS", "split_settings"]
+__all__ = [
+    "FORAGER_FIELDS",
+    "LEGACY_FORAGER_SETTINGS",
+    "NOVELTY_FORMS",
+    "ForagerConfig",
+    "split_settings",
+]
 
 NOVELTY_FORMS = ("count", "relative")
 """The values of ``ForagerConfig.novelty_form``."""
@@ -39,14 +45,17 @@ class ForagerConfig:
         recompose_interval: own steps between recompositions of the forager's task (T_hl).
         count_scope: "agent" (its own visit counts) or "shared" (the library's, summed over
             its foragers).
-        novelty_form: the counts the base layer's novelty (E22) reads: "count" (raw visit
-            counts f; their spread grows with steps while the higher layers' terms keep their
-            size, docs/issue14.md) or "relative" (f / max(mean f, 1), counts in units of their
-            mean over the modelled base states, fixed at each recomposition: a scale that does
-            not grow with steps).
+        novelty_form: the counts the base layer's novelty (E22) reads: "relative" (the
+            default, with ``novelty_sharpness`` 30: f / max(mean f, 1), counts in units of
+            their mean over the modelled base states, fixed at each recomposition, a scale
+            that does not grow with steps, so that late in a run the base layer's novelty does
+            not outweigh the higher layers' instruction, docs/RESULTS.md) or "count" (raw
+            visit counts f, the default before, tuned with ``novelty_sharpness`` 3: their
+            spread grows with steps while the higher layers' terms keep their size,
+            docs/issue14.md).
     """
 
-    novelty_sharpness: float = 3.0
+    novelty_sharpness: float = 30.0
     higher_novelty_sharpness: float = 300.0
     instruction_sharpness: float = 20.0
     passive_weight: float = 0.0
@@ -55,7 +64,7 @@ class ForagerConfig:
     instruction_scale: float = 10.0
     recompose_interval: int = 10
     count_scope: str = "agent"
-    novelty_form: str = "count"
+    novelty_form: str = "relative"
 
     def __post_init__(self) -> None:
         for name in (
@@ -122,6 +131,11 @@ FORAGER_FIELDS = tuple(f.name for f in fields(ForagerConfig))
 """The names of a forager's settings."""
 
 
+LEGACY_FORAGER_SETTINGS = {"novelty_form": "count"}
+"""Forager settings added after a checkpoint schema, with the value in effect before they
+existed (a saved forager config without ``novelty_form`` read raw counts)."""
+
+
 def split_settings(settings: dict | None = None, *, legacy: bool = False):
     """A flat dict of settings as (OnlineConfig, ForagerConfig), each key to the config that
     has it. ``hierarchy="mixture"`` also sets the library's ``mixture_basis``. ``legacy``: the
@@ -147,4 +161,6 @@ def split_settings(settings: dict | None = None, *, legacy: bool = False):
         library.setdefault("mixture_basis", True)
     if legacy and "higher_interval" in settings:
         forager.setdefault("recompose_interval", settings["higher_interval"])
+    if legacy:
+        forager = {**LEGACY_FORAGER_SETTINGS, **forager}
     return OnlineConfig(**library), ForagerConfig(**forager)

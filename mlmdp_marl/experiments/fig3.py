@@ -106,6 +106,7 @@ def corridor_run(
         # explore's (1/2, 1/2, 0); the rest is the composed (exploration x hierarchy) task
         passive_weight=1.0 if condition == "passive" else 0.5,
         novelty_sharpness=1.0,
+        novelty_form="count",  # the settings it was measured with
         instruction_sharpness=10.0,
         higher_novelty_sharpness=10.0,
     )

@@ -59,12 +59,18 @@ TUNED_HIERARCHY = {
 # The first tuning round's weaker room layer (c_h 0.5, beta_h 30), kept as an ablation; the
 # second round (same seeds) chose c_h 3, beta_h 300, now also OnlineConfig's defaults.
 TUNED_HIERARCHY_FIRST = {**TUNED_HIERARCHY, "higher_cost": 0.5, "higher_novelty_sharpness": 30.0}
-TUNED_EXPLORE = {"state_reward": -0.3, "passive_weight": 0.0, "novelty_sharpness": 100.0}
+TUNED_EXPLORE = {
+    "state_reward": -0.3,
+    "passive_weight": 0.0,
+    "novelty_sharpness": 100.0,
+    "novelty_form": "count",  # tuned so
+}
 # The paper's Eq. 2 at our first design's defaults (alpha 1/3 each, beta_f 1, r_i -0.1, E16).
 MIXTURE = {
     "hierarchy": "mixture",
     "higher_reward": "accumulated",
     "novelty_sharpness": 1.0,
+    "novelty_form": "count",
     "state_reward": -0.1,
     "instruction_scale": 10.0,
 }
