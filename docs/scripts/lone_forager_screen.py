@@ -28,11 +28,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from mlmdp_marl.agents.config import ForagerConfig  # noqa: E402
-from mlmdp_marl.experiments.ablations import room_labels  # noqa: E402
+from mlmdp_marl.experiments.ablations import given_rooms_library  # noqa: E402
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers  # noqa: E402
 from mlmdp_marl.experiments.health import late_rate_ratio  # noqa: E402
 from mlmdp_marl.online import OnlineConfig  # noqa: E402
-from shared_library import SharedTaskLibrary  # noqa: E402
 
 
 def main(argv: list[str]) -> int:
@@ -52,15 +51,8 @@ def main(argv: list[str]) -> int:
             kind, env, seed=seed, config=config, forager_config=behaviour, library="independent"
         )
         if "rooms" in tag:
-            layout = env.unwrapped.layout
             for agent in foragers:
-                libraries[agent] = SharedTaskLibrary(
-                    env.unwrapped.passive_dynamics(),
-                    layout.move_table,
-                    config,
-                    agents=[agent],
-                    subtask_rooms=room_labels(layout),
-                )
+                libraries[agent] = given_rooms_library(env, config, agent)
         start = time.process_time()
         result = play_foragers(env, foragers, libraries, seed=seed, steps=steps, checkpoints=marks)
         goals = np.array(result.goals_at[next(iter(foragers))])

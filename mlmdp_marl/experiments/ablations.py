@@ -95,6 +95,21 @@ def room_labels(layout: Any) -> np.ndarray:
     return rooms
 
 
+def given_rooms_library(env: Any, config: Any, agent: str) -> Any:
+    """A library of its own for ``agent`` whose layer-0 subtasks are the rooms of ``env``'s
+    layout (:func:`room_labels`; the "given rooms" ablation), with library settings ``config``."""
+    from shared_library import SharedTaskLibrary
+
+    base = env.unwrapped
+    return SharedTaskLibrary(
+        base.passive_dynamics(),
+        base.layout.move_table,
+        config,
+        agents=[agent],
+        subtask_rooms=room_labels(base.layout),
+    )
+
+
 def room_support(factors: FactorPair, model: LayerModel, rooms: np.ndarray) -> FactorPair:
     """The diagnostic room cut of docs/issue14.md (it reads the env's rooms, which a learner
     does not have): each column of D (n, k) cut to its main room (the room holding most of its

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from mlmdp_marl.agents import split_settings
-from mlmdp_marl.experiments.ablations import reveal_map, room_labels
+from mlmdp_marl.experiments.ablations import given_rooms_library, reveal_map
 from mlmdp_marl.experiments.cli import (
     UsageError,
     add_partition_argument,
@@ -44,7 +44,6 @@ from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_forage
 from mlmdp_marl.experiments.runner import RunSpec, make_specs, spawn_seeds
 from mlmdp_marl.experiments.stats import format_table, paired_comparison, summarise
 from mlmdp_marl.online import OnlineConfig
-from shared_library import SharedTaskLibrary
 
 __all__ = ["ABLATIONS", "CONDITIONS", "add_arguments", "fig4_job", "plot_results", "run"]
 
@@ -140,15 +139,8 @@ def fig4_job(spec: RunSpec) -> list[dict[str, Any]]:
         p["kind"], env, spec.seed, config=config, forager_config=behaviour, library="independent"
     )
     if p.get("rooms") == "given":
-        layout = env.unwrapped.layout
         for agent in foragers:
-            libraries[agent] = SharedTaskLibrary(
-                env.unwrapped.passive_dynamics(),
-                layout.move_table,
-                config,
-                agents=[agent],
-                subtask_rooms=room_labels(layout),
-            )
+            libraries[agent] = given_rooms_library(env, config, agent)
     if p.get("map") == "known":
         for library in {id(lib): lib for lib in libraries.values() if lib is not None}.values():
             reveal_map(library, env.unwrapped.layout)
