@@ -31,3 +31,18 @@ def test_every_novelty_form_round_trips_through_a_dict(form):
     assert ForagerConfig.from_dict(config.to_dict()) == config
     assert config.to_dict()["novelty_form"] == form
     assert ForagerConfig().novelty_form == "relative"  # the default: counts / their mean
+
+
+def test_the_tuned_baselines_keep_the_raw_counts_they_were_tuned_with():
+    """The default form moved to relative counts; explore-tuned and the mixture form were tuned
+    (and Fig. 3 measured) on raw counts and say so, while the hierarchical forager and its
+    matched explorer take the default."""
+    from mlmdp_marl.agents.config import split_settings
+    from mlmdp_marl.experiments.fig4 import CONDITIONS
+
+    def form(name):
+        return split_settings(CONDITIONS[name]["config"])[1].novelty_form
+
+    assert form("explore-tuned") == form("hier-mixture") == "count"
+    assert form("hier-weights") == form("explore-matched") == ForagerConfig().novelty_form
+    assert ForagerConfig().novelty_form == "relative"
