@@ -471,7 +471,12 @@ class SharedTaskLibrary:
             self._communities = (key, labels)
         labels = self._communities[1]
         count = int(labels.max()) + 1 if labels.size else 0
-        finder = self._last_finder if self._last_finder is not None else self._agents[0]
+        finder = self._last_finder
+        if finder is None:  # no full member has discovered a state yet: the first full member
+            full = [agent for agent in self._agents if agent not in self._map_only]
+            if not full:
+                return  # a map-only member's records make no subtask
+            finder = full[0]
         while self._subtask_counts[0] < count:
             self._born(0, finder)
 

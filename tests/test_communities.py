@@ -219,3 +219,17 @@ def test_a_library_with_communities_round_trips_bit_for_bit(tmp_path):
         feed(library, [step])
         feed(resumed, [step])
     assert_snapshots_equal(snapshot(library), snapshot(resumed), "resumed")
+
+
+def test_a_map_only_member_is_never_credited_with_a_subtask(tmp_path):
+    """Only a map-only member records: the cells' subtasks go to the full member (the first),
+    never to the map-only one, and the checkpoint loads (its creators must be full members)."""
+    passive, moves, _ = env_tables(rooms_env(n_agents=1))
+    config = dataclasses.replace(COMMUNITIES, birth_scope="visits")
+    library = SharedTaskLibrary(passive, moves, config, agents=["b"])
+    library.join("a", map_only=True)
+    feed(library, random_walk_stream(passive, ["a"], 0, 60, seed=1))
+    assert library.n_subtasks(0) >= 1
+    assert set(library._provenance.creators[0]) == {"b"}
+    library.save(tmp_path / "lib.bin")
+    assert SharedTaskLibrary.load(tmp_path / "lib.bin").n_subtasks(0) == library.n_subtasks(0)
