@@ -675,6 +675,16 @@ def validate_content(
             f"[0, 1, ...]: at least model_layers - 1 = {model_layers - 1}, at most {n_genesis}",
             _short(factor_layers),
         )
+    if config.subtask_partition == "communities" and not rooms and n_genesis:
+        # births come from the map's cells at a build, just before layer 0's factors grow
+        built = fields.array("D0", kind="f", ndim=2).shape[1] if 0 in factor_layers else 0
+        if subtasks[0] != built or counter[0] != 0:
+            raise fields.fail(
+                "subtask_counts[0]",
+                f"{built} (the columns of D0: community cells are born at a build) with "
+                "genesis_counter[0] 0",
+                f"{subtasks[0]} with genesis_counter[0] {counter[0]}",
+            )
     rows = n_modelled
     for layer in factor_layers:
         D = fields.array(f"D{layer}", kind="f", ndim=2)

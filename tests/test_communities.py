@@ -233,3 +233,29 @@ def test_a_map_only_member_is_never_credited_with_a_subtask(tmp_path):
     assert set(library._provenance.creators[0]) == {"b"}
     library.save(tmp_path / "lib.bin")
     assert SharedTaskLibrary.load(tmp_path / "lib.bin").n_subtasks(0) == library.n_subtasks(0)
+
+
+def test_a_checkpoint_with_more_community_subtasks_than_cells_is_refused(tmp_path):
+    """Community cells are born at a build, just before layer 0's factors grow: a file whose
+    subtask count exceeds D0's columns (edited, re-checksummed) is refused, naming the field."""
+    from test_checkpoint_validation import edited_checkpoint
+
+    passive, _, _ = env_tables(rooms_env(n_agents=1))
+    library, _ = _fed(COMMUNITIES, random_walk_stream(passive, ["a"], 0, 200, seed=2), ["a"])
+    path, bad = tmp_path / "lib.bin", tmp_path / "bad.bin"
+    library.save(path)
+    assert SharedTaskLibrary.load(path).n_subtasks(0) == library.n_subtasks(0)
+
+    def inflate(header, arrays):
+        header["subtask_counts"][0] += 2
+        header["creators"][0] += ["a", "a"]
+        header["users"].extend([["a"], ["a"]])
+        if len(header["subtask_counts"]) > 1:  # keep the genesis rule above consistent
+            k1 = COMMUNITIES.genesis_factors[1]
+            total = header["subtask_counts"][0]
+            header["subtask_counts"][1], header["genesis_counter"][1] = divmod(total, k1)
+            header["creators"][1] = (header["creators"][1] + ["a"] * k1)[: total // k1]
+
+    edited_checkpoint(path, bad, inflate)
+    with pytest.raises(ValueError, match=r"subtask_counts\[0\]"):
+        SharedTaskLibrary.load(bad)
