@@ -424,6 +424,16 @@ def _named_by_smallest(labels, ids):
     return out
 
 
+def _check_resolution(resolution: object) -> None:
+    if (
+        isinstance(resolution, bool)
+        or not isinstance(resolution, (int, float, np.number))
+        or not np.isfinite(resolution)
+        or resolution <= 0
+    ):
+        raise ValueError(f"resolution must be a finite number > 0; got {resolution!r}")
+
+
 def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) -> np.ndarray:
     """Communities of the known graph by the constant Potts model (Traag et al. 2011), with
     Louvain's moving and aggregation (Blondel et al. 2008): labels in ``[0, m)``, shape (n,).
@@ -440,8 +450,11 @@ def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) ->
     alone: nodes move in the order of their ids, ties go to the community of the smallest
     id, and cells are numbered by their smallest id.
     """
+    _check_resolution(resolution)
     ids = np.ascontiguousarray(ids, dtype=np.int64)
     n = graph.shape[0]
+    if ids.shape != (n,):
+        raise ValueError(f"ids must have one entry per node, shape ({n},); got {ids.shape}")
     if n == 0:
         return np.zeros(0, dtype=np.int64)
     undirected = sp.csr_array(_undirected(graph), dtype=np.float64)
@@ -497,6 +510,8 @@ def community_partition(
     more, the smallest cell joins its neighbour cell with the most edges to it (ties: the
     smaller label) until there are k. ``labels``: the graph's :func:`community_labels`,
     when the caller has them."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        raise ValueError(f"k must be an integer >= 1 (cells wanted); got {k!r}")
     if labels is None:
         labels = community_labels(graph, ids, resolution)
     labels = np.array(labels, dtype=np.int64)

@@ -259,3 +259,37 @@ def test_a_checkpoint_with_more_community_subtasks_than_cells_is_refused(tmp_pat
     edited_checkpoint(path, bad, inflate)
     with pytest.raises(ValueError, match=r"subtask_counts\[0\]"):
         SharedTaskLibrary.load(bad)
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda g: community_labels(g, np.arange(4), 0.0), "resolution must be"),
+        (lambda g: community_labels(g, np.arange(4), float("nan")), "resolution must be"),
+        (lambda g: community_labels(g, np.arange(3), 0.02), r"ids must have one entry"),
+        (lambda g: community_partition(g, 0, np.arange(4), 0.02), "k must be an integer >= 1"),
+        (lambda g: community_partition(g, 2.5, np.arange(4), 0.02), "k must be an integer >= 1"),
+    ],
+)
+def test_bad_arguments_are_refused_naming_what_was_expected(call, match):
+    graph = _graph(4, [(0, 1), (1, 2), (2, 3)])
+    before = graph.copy()
+    with pytest.raises(ValueError, match=match):
+        call(graph)
+    assert (graph != before).nnz == 0  # the graph is left as it was
+
+
+def test_a_checkpoint_naming_an_unknown_last_finder_is_refused(tmp_path):
+    from test_checkpoint_validation import edited_checkpoint
+
+    passive, _, _ = env_tables(rooms_env(n_agents=1))
+    library, _ = _fed(COMMUNITIES, random_walk_stream(passive, ["a"], 0, 80, seed=3), ["a"])
+    path, bad = tmp_path / "lib.bin", tmp_path / "bad.bin"
+    library.save(path)
+
+    def rename(header, arrays):
+        header["last_finder"] = "stranger"
+
+    edited_checkpoint(path, bad, rename)
+    with pytest.raises(ValueError, match="last_finder.*'stranger'"):
+        SharedTaskLibrary.load(bad)
