@@ -22,6 +22,11 @@ birth_scope    a discovery is                 born when               seeded (bo
                not)
 given rooms    as its birth_scope's           a state of a room not   not seeded: D is the room
 (subtask_rooms)                               seen before             membership, never refined
+community      as its birth_scope's           a build finds a new     on the community
+cells                                         community of the known  (``subtask_partition``)
+(subtask_                                     map
+partition=
+"communities")
 ============== ============================== ======================= ========================
 
 Layers above 0 always use the "library" count (every ``k^l`` subtasks of the layer below); the
@@ -29,20 +34,24 @@ library keeps those counters itself.
 
 A new rule is one class implementing :class:`BirthRule` plus one entry in :data:`BIRTH_RULES`
 (and its name in ``mlmdp_marl.online.BIRTH_SCOPES``, which ``OnlineConfig`` validates).
+:func:`make_birth_rule` is the one place that chooses a library's rule.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+import scipy.sparse as sp
 
 from mlmdp_marl.online import FactorPair, LayerModel, OnlineConfig, grow_factors
+from shared_library import partition
 
 __all__ = [
     "BIRTH_RULES",
     "BirthRule",
+    "CommunityCells",
     "CreatorBirth",
     "CreatorBlockBirth",
     "ForagerBirth",
@@ -86,6 +95,20 @@ class BirthRule(Protocol):
         """``agent`` discovered ``state``; True if that completes a new layer-0 subtask."""
         ...
 
+    def births_at_build(
+        self, known_map: Callable[[], KnownMap], born: int, members: Sequence[str]
+    ) -> list[str]:
+        """The layer-0 subtasks born at a build of the library's layers, as the member credited
+        with each (empty for the rules whose births :meth:`discover` reports).
+
+        Args:
+            known_map: returns the known map's graph (CSR, in layer-0 order) and each node's
+                state id; called only by rules that read it.
+            born: layer-0 subtasks born so far.
+            members: the library's full members, sorted.
+        """
+        ...
+
     def grow(self, factors: FactorPair | None, model: LayerModel, n_subtasks: int) -> FactorPair:
         """Layer-0 factors grown to ``model``'s interior states (rows of D in ``model.states``
         order) and ``n_subtasks`` columns, the new columns seeded on their birth states."""
@@ -99,6 +122,10 @@ class BirthRule(Protocol):
         """Restore :meth:`to_state`'s entries from a checkpoint header; raises TypeError or
         ValueError on malformed entries."""
         ...
+
+
+KnownMap = tuple[sp.csr_array, np.ndarray]
+"""The known map at a build: its graph (CSR, layer-0 order) and each node's state id."""
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -150,6 +177,12 @@ def _no_visits(agent: str, state: int, state_next: int) -> Sequence[int]:
     raise RuntimeError("this birth rule counts states new to the library, not first visits")
 
 
+def _none_at_build(
+    known_map: Callable[[], KnownMap], born: int, members: Sequence[str]
+) -> list[str]:
+    return []  # births by count: :meth:`BirthRule.discover` reports them
+
+
 # ----------------------------------------------------------------------------- the rules
 class LibraryBirth:
     """ "library": every k^0 states new to the library, whoever found them, seeded on those
@@ -159,6 +192,7 @@ class LibraryBirth:
     first_visits = False
     refined = True
     visit = staticmethod(_no_visits)
+    births_at_build = staticmethod(_none_at_build)
 
     def __init__(self, config: OnlineConfig, n_states: int) -> None:
         self.k = config.genesis_factors[0] if config.genesis_factors else 0  # 0: flat library
@@ -326,6 +360,7 @@ class GivenRooms:
 
     name = "rooms"
     refined = False
+    births_at_build = staticmethod(_none_at_build)
 
     def __init__(self, config: OnlineConfig, n_states: int, rooms: np.ndarray) -> None:
         self.rooms = rooms
@@ -362,6 +397,65 @@ class GivenRooms:
             self._visits.load_state(header)
 
 
+class CommunityCells:
+    """Community cells (``subtask_partition="communities"``): one layer-0 subtask for each
+    community of the known map (:func:`partition.community_labels`, a constant Potts model),
+    born at the build that finds it, credited to the member whose discovery came last (the
+    first full member before any). The result is a function of the known map, not of who found
+    which state first. ``scope`` (the rule of ``birth_scope``) still says what a discovery is
+    (first visits or states new to the library); its own counts are not kept.
+
+    Subtasks are never unborn: when communities merge as the map grows, the partition of
+    the factors cuts the largest cells to keep one cell per subtask
+    (:func:`partition.community_partition`, which reads :attr:`labels`).
+    """
+
+    refined = True
+
+    def __init__(self, scope: BirthRule, resolution: float) -> None:
+        self.scope = scope
+        self.name = scope.name
+        self.first_visits = scope.first_visits
+        self.visit = scope.visit
+        self.resolution = resolution
+        self.count = 0  # births come from the map, not from a count
+        self.last_finder: str | None = None
+        self._cache: tuple[tuple, np.ndarray] | None = None  # (graph key, communities)
+
+    @property
+    def labels(self) -> np.ndarray | None:
+        """The communities of the last build's known map, (n_0,) in layer-0 order, or None."""
+        return self._cache[1] if self._cache is not None else None
+
+    def discover(self, agent: str, state: int) -> bool:
+        self.last_finder = agent
+        return False
+
+    def births_at_build(
+        self, known_map: Callable[[], KnownMap], born: int, members: Sequence[str]
+    ) -> list[str]:
+        graph, ids = known_map()
+        key = (ids.tobytes(), graph.indptr.tobytes(), graph.indices.tobytes())
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, partition.community_labels(graph, ids, self.resolution))
+        labels = self._cache[1]
+        count = int(labels.max()) + 1 if labels.size else 0
+        finder = self.last_finder if self.last_finder is not None else next(iter(members), None)
+        if finder is None:
+            return []  # only map-only members: their records make no subtask
+        return [finder] * max(0, count - born)
+
+    def grow(self, factors: FactorPair | None, model: LayerModel, n_subtasks: int) -> FactorPair:
+        raise RuntimeError("community cells are seeded by the library's partition of the map")
+
+    def to_state(self) -> dict:
+        return {**self.scope.to_state(), "last_finder": self.last_finder}
+
+    def load_state(self, header: dict) -> None:
+        self.scope.load_state(header)
+        self.last_finder = header.get("last_finder")  # validated by the store
+
+
 # ----------------------------------------------------------------------------- registry
 BIRTH_RULES: dict[str, type] = {
     "library": LibraryBirth,
@@ -376,7 +470,9 @@ BIRTH_RULES: dict[str, type] = {
 def make_birth_rule(
     config: OnlineConfig, n_states: int, rooms: np.ndarray | None = None
 ) -> BirthRule:
-    """The rule of ``config.birth_scope``, or :class:`GivenRooms` when ``rooms`` are given."""
+    """A library's layer-0 birth rule: :class:`GivenRooms` when ``rooms`` are given, else
+    :class:`CommunityCells` over the rule of ``config.birth_scope`` when
+    ``config.subtask_partition`` is "communities", else the rule of ``config.birth_scope``."""
     if rooms is not None:
         return GivenRooms(config, n_states, rooms)
     try:
@@ -385,7 +481,10 @@ def make_birth_rule(
         raise ValueError(
             f"birth_scope must be one of {sorted(BIRTH_RULES)}; got {config.birth_scope!r}"
         ) from None
-    return rule(config, n_states)
+    scope = rule(config, n_states)
+    if config.subtask_partition == "communities":
+        return CommunityCells(scope, config.partition_resolution)
+    return scope
 
 
 def _lists(per_agent: dict[str, list[int]]) -> dict[str, list[int]]:

@@ -137,11 +137,6 @@ class SharedTaskLibrary:
         self._partition: list[np.ndarray | None] = [None] * n_genesis
         self._partition_graph: list[tuple | None] = [None] * n_genesis
         self._partition_cells: list[tuple | None] = [None] * n_genesis  # (graph and k, cells)
-        # subtask_partition "communities": (graph key, communities) of the last build's known
-        # map, and the forager whose discovery came last (credited with the subtasks born
-        # when the map gains communities)
-        self._communities: tuple | None = None
-        self._last_finder: str | None = None
         # the schedule (see commit)
         self._pending: dict[str, list[Experience]] = {}
         self._step = 0
@@ -444,41 +439,21 @@ class SharedTaskLibrary:
 
     # ----------------------------------------------------------------- births
     def _discover(self, agent: str, state: int) -> None:
-        """``agent`` discovered ``state`` (the birth rule says whether a subtask is born;
-        with community cells, subtasks are born at the next build, :meth:`_born_cells`)."""
-        if self._cells_born():
-            self._last_finder = agent
-            return
+        """``agent`` discovered ``state`` (the birth rule says whether a subtask is born; rules
+        that are born from the map report their births at a build, :meth:`_born_at_build`)."""
         if self._subtask_counts and self._birth.discover(agent, state):
             self._born(0, agent)
 
-    def _cells_born(self) -> bool:
-        """True if layer-0 subtasks are born from the known map's communities (not given
-        rooms, not the birth rule's count)."""
-        return self.config.subtask_partition == "communities" and self._birth.refined
-
-    def _born_cells(self, base: LayerModel) -> None:
-        """Community cells: one layer-0 subtask born (credited to the last finder) for each
-        community of the known map beyond the subtasks born so far. Subtasks are never
-        unborn: when communities merge as the map grows, the partition cuts the largest
-        cells to keep one cell per subtask (:func:`partition.community_partition`)."""
+    def _born_at_build(self, base: LayerModel) -> None:
+        """The layer-0 subtasks that the birth rule makes at a build on ``base`` (community
+        cells: one for each new community of the known map)."""
         if not self._subtask_counts:
             return
-        graph, ids = self._layer_graph(0, base, [base])
-        key = (ids.tobytes(), graph.indptr.tobytes(), graph.indices.tobytes())
-        if self._communities is None or self._communities[0] != key:
-            labels = partition.community_labels(graph, ids, self.config.partition_resolution)
-            self._communities = (key, labels)
-        labels = self._communities[1]
-        count = int(labels.max()) + 1 if labels.size else 0
-        finder = self._last_finder
-        if finder is None:  # no full member has discovered a state yet: the first full member
-            full = [agent for agent in self._agents if agent not in self._map_only]
-            if not full:
-                return  # a map-only member's records make no subtask
-            finder = full[0]
-        while self._subtask_counts[0] < count:
-            self._born(0, finder)
+        members = [agent for agent in self._agents if agent not in self._map_only]
+        for agent in self._birth.births_at_build(
+            lambda: self._layer_graph(0, base, [base]), self._subtask_counts[0], members
+        ):
+            self._born(0, agent)
 
     def _born(self, layer: int, agent: str) -> None:
         """A subtask of ``layer`` was born from ``agent``'s experience; above layer 0 a subtask
@@ -584,8 +559,8 @@ class SharedTaskLibrary:
         """
         cfg = self.config
         restoring = saved_layers is not None
-        if not restoring and layers and self._cells_born():
-            self._born_cells(layers[0])
+        if not restoring and layers:
+            self._born_at_build(layers[0])
         for layer in range(cfg.n_layers - 1):
             if layer >= len(layers) or (restoring and len(layers) >= saved_layers):
                 break
@@ -706,13 +681,12 @@ class SharedTaskLibrary:
         else:
             rule = self.config.subtask_partition
             if rule == "communities" and layer == 0:
-                communities = self._communities
                 labels = partition.community_partition(
                     graph,
                     n_subtasks,
                     ids,
                     self.config.partition_resolution,
-                    labels=communities[1] if communities is not None else None,
+                    labels=self._birth.labels,
                 )
             elif rule == "medoids":
                 labels = partition.medoid_partition(graph, n_subtasks, ids)

@@ -292,7 +292,6 @@ def _header(library: SharedTaskLibrary) -> dict:
         "subtask_rooms_sha256": _sha256_array(library._rooms),
         **birth.to_state(),
         "partition": [None if p is None else p.tolist() for p in library._partition],
-        "last_finder": library._last_finder,
         "nmf_memo": [
             None if m is None else {"digest": m[0], "shape": list(m[1]), "stalled": m[2]}
             for m in library._nmf_memo
@@ -505,7 +504,6 @@ def _restore(library: SharedTaskLibrary, header: dict, arrays) -> None:
         library._partition = [
             None if entry is None else np.array(entry, dtype=np.int64) for entry in cells
         ]
-    library._last_finder = header.get("last_finder")
     library._step = header["step"]
     library._last_rebuild = header["last_rebuild"]
     library._last_nmf = header["last_nmf"]

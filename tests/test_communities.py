@@ -214,7 +214,7 @@ def test_a_library_with_communities_round_trips_bit_for_bit(tmp_path):
     library, _ = _fed(COMMUNITIES, stream[:70], ["a", "b"])
     library.save(tmp_path / "lib.bin")
     resumed = SharedTaskLibrary.load(tmp_path / "lib.bin")
-    assert resumed._last_finder == library._last_finder is not None
+    assert resumed._birth.last_finder == library._birth.last_finder is not None
     for step in stream[70:]:
         feed(library, [step])
         feed(resumed, [step])

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from library_fixtures import env_tables, rooms_env
 
 from mlmdp_marl.experience import Experience
 from mlmdp_marl.online import BIRTH_SCOPES, OnlineConfig
 from mlmdp_marl.view import LibraryView
 from shared_library import LibraryView as ReExported
-from shared_library import SharedTaskLibrary, birth
+from shared_library import SharedTaskLibrary, birth, partition
 from shared_library.birth import BIRTH_RULES, BirthRule, LibraryBirth, make_birth_rule
 from shared_library.provenance import Provenance
 
@@ -34,10 +35,59 @@ def test_every_birth_scope_has_exactly_one_rule():
     assert not rooms.refined and not rooms.first_visits
 
 
+def test_community_cells_wrap_the_rule_of_the_birth_scope():
+    for scope in BIRTH_SCOPES:
+        cells = make_birth_rule(OnlineConfig(birth_scope=scope), 10)
+        assert isinstance(cells, birth.CommunityCells) and isinstance(cells, BirthRule)
+        assert type(cells.scope) is BIRTH_RULES[scope] and cells.name == scope
+        plain = make_birth_rule(OnlineConfig(birth_scope=scope, subtask_partition="voronoi"), 10)
+        assert type(plain) is BIRTH_RULES[scope]
+
+
+def _two_cliques(size: int) -> sp.csr_array:
+    """Two cliques of ``size`` nodes joined by one edge (nodes size - 1 and size)."""
+    n = 2 * size
+    dense = np.zeros((n, n), dtype=np.int8)
+    dense[:size, :size] = dense[size:, size:] = 1
+    dense[size - 1, size] = dense[size, size - 1] = 1
+    np.fill_diagonal(dense, 0)
+    return sp.csr_array(dense)
+
+
+def test_community_cells_are_born_one_per_community_and_credited_to_the_last_finder():
+    graph, ids = _two_cliques(6), np.arange(12, dtype=np.int64) + 100
+    config = OnlineConfig(partition_resolution=0.5)
+    assert partition.community_labels(graph, ids, 0.5).max() == 1  # two communities
+    cells = make_birth_rule(config, 200)
+
+    def known_map():
+        return graph, ids
+
+    assert cells.labels is None
+    assert cells.births_at_build(known_map, 0, ["a", "b"]) == ["a", "a"]  # no finder yet
+    assert cells.discover("b", 101) is False  # discoveries make no subtask themselves
+    assert cells.births_at_build(known_map, 1, ["a", "b"]) == ["b"]
+    assert cells.births_at_build(known_map, 2, ["a", "b"]) == []
+    assert cells.births_at_build(known_map, 0, []) == ["b", "b"]  # b found last
+    fresh = make_birth_rule(config, 200)
+    assert fresh.births_at_build(known_map, 0, []) == []  # only map-only members
+    np.testing.assert_array_equal(cells.labels, partition.community_labels(graph, ids, 0.5))
+    assert cells.count == 0 and cells.to_state()["last_finder"] == "b"
+    again = make_birth_rule(config, 200)
+    again.load_state(cells.to_state())
+    assert again.to_state() == cells.to_state()
+    # rules born by count never read the map
+    counted = make_birth_rule(OnlineConfig(subtask_partition="voronoi"), 200)
+    assert counted.births_at_build(lambda: 1 / 0, 0, ["a"]) == []
+
+
 @pytest.mark.parametrize("scope", BIRTH_SCOPES)
 def test_a_rules_state_round_trips(scope):
     def fed():
-        rule = make_birth_rule(OnlineConfig(birth_scope=scope, genesis_factors=(3, 2)), 20)
+        rule = make_birth_rule(
+            OnlineConfig(birth_scope=scope, genesis_factors=(3, 2), subtask_partition="voronoi"),
+            20,
+        )
         for step, state in enumerate(range(0, 14)):
             agent = "ab"[step % 2]
             if rule.first_visits:
@@ -46,7 +96,9 @@ def test_a_rules_state_round_trips(scope):
         return rule
 
     rule = fed()
-    again = make_birth_rule(OnlineConfig(birth_scope=scope, genesis_factors=(3, 2)), 20)
+    again = make_birth_rule(
+        OnlineConfig(birth_scope=scope, genesis_factors=(3, 2), subtask_partition="voronoi"), 20
+    )
     again.load_state(rule.to_state())
     again.count = rule.count
     assert again.to_state() == rule.to_state()
