@@ -317,7 +317,9 @@ class SharedTaskLibrary:
 
     def commit(self) -> int:
         """Apply the queued records in sorted forager order, then run at most one model
-        update; return the version (one more than before if anything changed).
+        update; return the version (one more than before if the update changed the model:
+        the view's layers and factors, which foragers recompose on; the map alone growing
+        does not change it).
 
         The updates, checked in this order; the first one due runs:
 
@@ -344,12 +346,10 @@ class SharedTaskLibrary:
         With a single forager a first-visit birth always comes with a new state (which waits
         until the rebuild), so ``_grow_factors`` never runs and "visits" is "library".
         """
-        changed = self._apply_pending()
+        self._apply_pending()
         self._step += 1
         update = self._due_update()
-        if update is not None:
-            changed |= update()
-        if changed:
+        if update is not None and update():
             self.version += 1
         return self.version
 
@@ -379,21 +379,21 @@ class SharedTaskLibrary:
         return None
 
     # ----------------------------------------------------------------- records
-    def _apply_pending(self) -> bool:
-        """Apply and clear the queued records, in sorted forager order; True if the map grew.
+    def _apply_pending(self) -> None:
+        """Apply and clear the queued records, in sorted forager order (the model is not
+        changed: states new to the map wait for the next rebuild).
 
         Per record of a full member: its first visits (first-visit rules), then the states new
         to the library join the map (discoveries under the other rules), then the visit of
         ``state_next`` is counted. A map-only member's records only teach the map.
         """
         pending, self._pending = self._pending, {}
-        changed = False
         is_seen = self._is_seen
         visit = self._birth.visit if self._birth.first_visits else None
         for agent in sorted(pending):
             if agent in self._map_only:
                 for experience in pending[agent]:
-                    changed |= self._learn_map(experience, None)
+                    self._learn_map(experience, None)
                 continue
             for experience in pending[agent]:
                 state, state_next, _ = experience  # ints (record queues them so)
@@ -403,23 +403,19 @@ class SharedTaskLibrary:
                 if is_seen[state] and is_seen[state_next]:
                     self._count_visit(agent, state_next)  # nothing new to the library
                 else:
-                    changed |= self._apply(agent, experience)
-        return changed
+                    self._apply(agent, experience)
 
-    def _apply(self, agent: str, experience: Experience) -> bool:
+    def _apply(self, agent: str, experience: Experience) -> None:
         """A full member's record with a state new to the library: the new states join the
         map (discoveries of ``agent`` unless the rule counts first visits), then the visit of
-        ``state_next`` is counted; True if the map grew."""
-        finder = None if self._birth.first_visits else agent
-        changed = self._learn_map(experience, finder)
+        ``state_next`` is counted."""
+        self._learn_map(experience, None if self._birth.first_visits else agent)
         self._count_visit(agent, int(experience.state_next))
-        return changed
 
-    def _learn_map(self, experience: Experience, finder: str | None) -> bool:
-        """The states of a record that are new to the library join the map (True if any);
-        each is a discovery of ``finder`` (None: of nobody, as for a map-only member's record
-        or under a first-visit rule)."""
-        changed = False
+    def _learn_map(self, experience: Experience, finder: str | None) -> None:
+        """The states of a record that are new to the library join the map; each is a
+        discovery of ``finder`` (None: of nobody, as for a map-only member's record or under a
+        first-visit rule)."""
         for state in (experience.state, experience.state_next):
             state = int(state)
             if not self._is_seen[state]:
@@ -427,8 +423,6 @@ class SharedTaskLibrary:
                 self._seen.append(state)
                 if finder is not None:
                     self._discover(finder, state)
-                changed = True
-        return changed
 
     def _count_visit(self, agent: str, target: int) -> None:
         """One visit of ``target`` by ``agent``: shared counts, the buffer, subtask users."""
