@@ -27,6 +27,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from numba import njit
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from mlmdp_marl.nmf import kl_divergence
@@ -838,29 +839,110 @@ def _thresholded_columns(block: np.ndarray, threshold: float) -> sp.csc_array:
 def copy_basis_target(model: LayerModel, threshold: float) -> CopyTarget:
     """Z_copies of ``model`` with entries below ``threshold`` x their column's peak dropped.
 
-    Never forms the dense (n, n) basis: at the base layer the columns are solved from the stored
-    factorisation in blocks of at most ``_BLOCK_ENTRIES`` entries and thresholded block by
-    block, so memory is O(nnz) plus one block. Cached on the model (a model never changes).
+    Never forms the dense (n, n) basis: at the base layer each column ``Z[:, j] = M^-1 e_j
+    m_j eps / (1 + eps)`` (E8) is solved from the stored sparse LU factors of ``M`` by one
+    compiled triangular solve and thresholded at once (:func:`_copy_columns`), so memory is
+    O(nnz) plus two (n,) vectors. Cached on the model (a model never changes).
     """
     key = ("target", float(threshold))
     if key not in model._cache:
-        n = model.n_interior
         if model.copy_basis is not None:
             model._cache[key] = make_target(model.copy_basis, threshold)
             return model._cache[key]
         eps = model.boundary_mass
         scale = model.exponentiated_reward * (eps / (1.0 + eps))
-        width = max(1, min(n, _BLOCK_ENTRIES // max(n, 1)))
-        pieces = []
-        for start in range(0, n, width):
-            stop = min(n, start + width)
-            rhs = np.zeros((n, stop - start))
-            rhs[np.arange(start, stop), np.arange(stop - start)] = scale[start:stop]
-            pieces.append(_thresholded_columns(model.lu.solve(rhs), threshold))
-            del rhs
-        csc = sp.hstack(pieces, format="csc") if pieces else sp.csc_array((n, n))
-        model._cache[key] = _target_from_csc(sp.csc_array(csc))
+        lu = model.lu
+        lower, upper = sp.csc_array(lu.L), sp.csc_array(lu.U)
+        lower.sort_indices()
+        upper.sort_indices()
+        indptr, indices, data = _copy_columns(
+            lower.indptr.astype(np.int64),
+            lower.indices.astype(np.int64),
+            lower.data,
+            upper.indptr.astype(np.int64),
+            upper.indices.astype(np.int64),
+            upper.data,
+            np.asarray(lu.perm_r, dtype=np.int64),
+            np.asarray(lu.perm_c, dtype=np.int64),
+            np.ascontiguousarray(scale, dtype=np.float64),
+            float(threshold),
+        )
+        n = model.n_interior
+        csc = sp.csc_array((data, indices, indptr), shape=(n, n))
+        model._cache[key] = _target_from_csc(csc)
     return model._cache[key]
+
+
+@njit(cache=True)
+def _copy_columns(
+    lower_indptr: np.ndarray,
+    lower_indices: np.ndarray,
+    lower_data: np.ndarray,
+    upper_indptr: np.ndarray,
+    upper_indices: np.ndarray,
+    upper_data: np.ndarray,
+    perm_r: np.ndarray,
+    perm_c: np.ndarray,
+    scale: np.ndarray,
+    threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The columns ``x_j = M^-1 e_j scale_j`` of a sparse LU (``Pr M Pc = L U``, SuperLU's
+    factors: L unit lower, U upper, both CSC with sorted rows; ``Pr e_k = e_{perm_r[k]}``,
+    ``(Pc y)[k] = y[perm_c[k]]``), each kept where > 0 and >= ``threshold`` x its peak.
+
+    Returns the CSC arrays (indptr (n + 1,), row indices, values) of the kept entries, rows
+    ascending within each column. The forward solve starts at the one nonzero of ``Pr e_j``.
+    """
+    n = scale.size
+    work = np.zeros(n)
+    column = np.zeros(n)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    capacity = max(16, 8 * n)
+    indices = np.empty(capacity, dtype=np.int64)
+    data = np.empty(capacity)
+    nnz = 0
+    for j in range(n):
+        start = perm_r[j]
+        work[:] = 0.0
+        work[start] = scale[j]
+        for c in range(start, n):  # L y = Pr e_j scale_j (unit diagonal)
+            value = work[c]
+            if value != 0.0:
+                for e in range(lower_indptr[c], lower_indptr[c + 1]):
+                    row = lower_indices[e]
+                    if row > c:
+                        work[row] -= lower_data[e] * value
+        for c in range(n - 1, -1, -1):  # U x = y
+            value = work[c]
+            if value != 0.0:
+                first, last = upper_indptr[c], upper_indptr[c + 1]
+                value /= upper_data[last - 1]  # the diagonal: the last row of a sorted column
+                work[c] = value
+                for e in range(first, last - 1):
+                    work[upper_indices[e]] -= upper_data[e] * value
+        peak = 0.0
+        for k in range(n):  # x = Pc y
+            value = work[perm_c[k]]
+            column[k] = value
+            if value > peak:
+                peak = value
+        floor = threshold * peak
+        for k in range(n):
+            value = column[k]
+            if value > 0.0 and value >= floor:
+                if nnz == capacity:
+                    capacity *= 2
+                    grown = np.empty(capacity, dtype=np.int64)
+                    grown[:nnz] = indices[:nnz]
+                    indices = grown
+                    more = np.empty(capacity)
+                    more[:nnz] = data[:nnz]
+                    data = more
+                indices[nnz] = k
+                data[nnz] = value
+                nnz += 1
+        indptr[j + 1] = nnz
+    return indptr, indices[:nnz].copy(), data[:nnz].copy()
 
 
 def _target_from_csc(csc: sp.csc_array) -> CopyTarget:
