@@ -464,3 +464,28 @@ def test_commit_without_records_or_refresh_keeps_the_version(tables, stream) -> 
     for _ in range(5):
         assert library.commit() == version
     assert library.view() is view
+
+
+def test_the_version_changes_with_the_model_not_with_the_map_alone(tables, stream) -> None:
+    """New states wait for the next rebuild; until it runs the model (and the version that
+    foragers recompose on) is unchanged, though the map has grown."""
+    config = OnlineConfig(refresh_interval=5, nmf_interval=10**6, nmf_interval_max=10**6)
+    library = new_library(tables, config)
+    feed(library, stream[:1])  # the first rebuild is due at once
+    assert library.version == 1 and library.n_seen > 0
+    seen, version, view = library.n_seen, library.version, library.view()
+    grown_between_rebuilds = False
+    for step in stream[1:40]:
+        for agent, experience in step:
+            library.record(agent, experience)
+        before = library._last_rebuild
+        library.commit()
+        rebuilt = library._last_rebuild != before
+        if rebuilt:
+            assert library.version == version + 1 and library.view() is not view
+            version, view = library.version, library.view()
+        else:
+            assert library.version == version and library.view() is view
+            grown_between_rebuilds |= library.n_seen > seen
+        seen = library.n_seen
+    assert grown_between_rebuilds  # the case this test is about did occur

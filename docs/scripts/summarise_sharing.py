@@ -56,6 +56,8 @@ def describe(folder: str, earlier: str | None = None) -> None:
             if c in summary
         )
         for baseline in baselines:
+            if baseline not in summary:  # an earlier folder with fewer steps
+                continue
             c = paired_comparison(chosen, value="goals", baseline=baseline, treatment=shared)
             line += (
                 f"; paired {shared}/{baseline} x{c.ratio_of_means:.2f} "
@@ -66,6 +68,8 @@ def describe(folder: str, earlier: str | None = None) -> None:
     last = max(r["checkpoint"] for r in rows)
     for condition in conditions:
         final = [r for r in rows if r["condition"] == condition and r["checkpoint"] == last]
+        if not final:
+            continue
         coverage = [r["coverage_step"] for r in final if r["coverage_step"] is not None]
         borrowed = np.mean([r["subtasks_borrowed"] for r in final])
         created = np.mean([r["subtasks_created"] for r in final])
