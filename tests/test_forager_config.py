@@ -18,6 +18,7 @@ from mlmdp_marl.agents.config import NOVELTY_FORMS
         ({"novelty_sharpness": -1.0}, "novelty_sharpness"),
         ({"recompose_interval": 0}, "recompose_interval"),
         ({"passive_weight": 1.5}, "passive_weight"),
+        ({"hold_instruction": 1}, "hold_instruction"),
     ],
 )
 def test_a_bad_setting_is_a_value_error_naming_it(settings, field):

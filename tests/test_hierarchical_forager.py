@@ -236,3 +236,36 @@ def test_subtasks_grow_with_steps_on_the_corridor() -> None:
     assert view.layers[1].n_interior == view.factors[0].n_subtasks
     assert set(library.subtask_creators(0)) == {"forager_0"}
     print(f"[corridor k=4] (seen, N_t^0, N_t^1) at 250 / 1000 steps: {counts}")
+
+
+def test_a_held_instruction_stays_until_its_layer_one_state_is_reached(grown) -> None:
+    """hold_instruction (an ablation): the higher layers' factor is kept across
+    recompositions while the forager is not in the layer-1 state it points to (the argmax of
+    u^1, recorded with it) at the same view; reached, or on another view, it is recomputed."""
+    from mlmdp_marl.agents.hierarchical import kernel_inputs, recompose
+
+    _, library = grown
+    view = library.view()
+    assert len(view.layers) >= 2 and view.n_subtasks(0) >= 2
+    occupancy = kernel_inputs(view)[0][0]
+    plain = HierarchicalForager("forager_0", 39, rng=1)
+    recompose(view, [plain], [13])
+    assert plain._held is None  # the default never holds
+    kept = recomputed = 0
+    for state in view.layers[0].states.tolist():
+        forager = HierarchicalForager(
+            "forager_0", 39, config=ForagerConfig(hold_instruction=True), rng=1
+        )
+        recompose(view, [forager], [state])
+        first = forager._held
+        assert first[0] == view.version
+        forager.counts[state] += 7.0  # the counts move between recompositions
+        recompose(view, [forager], [state])
+        position = int(np.argmax(occupancy[view.local_index[state]]))
+        if position != first[1]:
+            assert forager._held is first
+            kept += 1
+        else:
+            assert forager._held is not first
+            recomputed += 1
+    assert kept and recomputed  # both cases occur on this library

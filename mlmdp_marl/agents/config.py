@@ -45,6 +45,11 @@ class ForagerConfig:
         recompose_interval: own steps between recompositions of the forager's task (T_hl).
         count_scope: "agent" (its own visit counts) or "shared" (the library's, summed over
             its foragers).
+        hold_instruction: weights form: keep the higher layers' instruction (their factor on
+            the base copy weights) from one recomposition to the next until the forager is in
+            the layer-1 state it points to (the argmax of u^1) or the library's model changes;
+            the base layer's novelty is recomposed as always (an ablation: False, the default,
+            recomputes the instruction at every recomposition).
         novelty_form: the counts the base layer's novelty (E22) reads: "relative" (the
             default, with ``novelty_sharpness`` 30: f / max(mean f, 1), counts in units of
             their mean over the modelled base states, fixed at each recomposition, a scale
@@ -65,6 +70,7 @@ class ForagerConfig:
     recompose_interval: int = 10
     count_scope: str = "agent"
     novelty_form: str = "relative"
+    hold_instruction: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -108,6 +114,8 @@ class ForagerConfig:
         object.__setattr__(self, "recompose_interval", int(interval))
         if self.count_scope not in ("agent", "shared"):
             raise ValueError(f"count_scope must be 'agent' or 'shared'; got {self.count_scope!r}")
+        if not isinstance(self.hold_instruction, bool):
+            raise ValueError(f"hold_instruction must be a bool; got {self.hold_instruction!r}")
         if self.novelty_form not in NOVELTY_FORMS:
             raise ValueError(
                 f"novelty_form must be one of {NOVELTY_FORMS}; got {self.novelty_form!r}"

@@ -195,8 +195,11 @@ def recompose(
         slots = np.array([max(table.slot, 0) for table in tables], dtype=np.int64)
     beta = base_sharpness(first.condition, first.config)
     factor = _NO_FACTOR
+    holds: list = [None] * len(foragers)
     if composes_weights(first.condition, first.config) and _composes(view):
-        factor = higher_desirabilities(view, counts, here, first.config)[0]
+        factor, u_one, _ = higher_desirabilities(view, counts, here, first.config)
+        if first.config.hold_instruction:
+            factor, holds = _held_instructions(view, foragers, factor, u_one, here)
     units = np.ones(len(foragers))
     novelty_counts = counts  # the counts the base layer's novelty reads, in their units
     if first.config.novelty_form == "relative":
@@ -235,6 +238,31 @@ def recompose(
         forager._far = bool(far[k])  # z solved whole (when next read), not from rows
         forager._full_z = None
         forager._count_unit = float(units[k])
+        forager._held = holds[k]
+
+
+def _held_instructions(
+    view: object,
+    foragers: Sequence[HierarchicalForager],
+    factor: np.ndarray,
+    u_one: np.ndarray,
+    here: np.ndarray,
+) -> tuple[np.ndarray, list]:
+    """``hold_instruction``: each forager's base factor (K, n_0), its held one while it is not
+    yet in the layer-1 state that one points to and the view is the one it was made on, and
+    the holds to keep: (view version, target layer-1 state, factor row) per forager."""
+    occupancy = kernel_inputs(view)[0][0]  # O_0, (n_0, n_1)
+    out = factor.copy()
+    holds = []
+    for k, forager in enumerate(foragers):
+        position = int(np.argmax(occupancy[here[k]])) if here[k] >= 0 else -1
+        held = forager._held
+        if held is not None and held[0] == view.version and position != held[1]:
+            out[k] = held[2]
+            holds.append(held)
+        else:
+            holds.append((view.version, int(np.argmax(u_one[k])), factor[k].copy()))
+    return out, holds
 
 
 def _composed(forager: HierarchicalForager, view: object, state: int) -> None:
@@ -321,6 +349,7 @@ class HierarchicalForager:
         self._instruction: np.ndarray | None = None
         self._hl_desirability: np.ndarray | None = None
         self._full_z: np.ndarray | None = None  # far: z = Z w + s z_f, None until solved
+        self._held: tuple | None = None  # hold_instruction: (version, target, factor row)
         self._view: object = _UNBOUND
 
     def __getstate__(self) -> dict:
