@@ -400,10 +400,15 @@ class GivenRooms:
 class CommunityCells:
     """Community cells (``subtask_partition="communities"``): one layer-0 subtask for each
     community of the known map (:func:`partition.community_labels`, a constant Potts model),
-    born at the build that finds it, credited to the member whose discovery came last (the
-    first full member before any). The result is a function of the known map, not of who found
-    which state first. ``scope`` (the rule of ``birth_scope``) still says what a discovery is
-    (first visits or states new to the library); its own counts are not kept.
+    born at the build that finds it. How many subtasks there are is a function of the known
+    map, not of who found which state first. ``scope`` (the rule of ``birth_scope``) still says
+    what a discovery is (first visits or states new to the library); its own counts are not
+    kept.
+
+    Credit (analytics only: ``subtask_creators``, borrowed shares): each state's first finder
+    is recorded; the subtasks born at a build are the communities discovered last (ordered by
+    their first-found state), each credited to the member who found most of its states (ties:
+    the first in sorted order; the first member where no member found any).
 
     Subtasks are never unborn: when communities merge as the map grows, the partition of
     the factors cuts the largest cells to keep one cell per subtask
@@ -412,14 +417,18 @@ class CommunityCells:
 
     refined = True
 
-    def __init__(self, scope: BirthRule, resolution: float) -> None:
+    def __init__(self, scope: BirthRule, resolution: float, n_states: int) -> None:
         self.scope = scope
         self.name = scope.name
         self.first_visits = scope.first_visits
         self.visit = scope.visit
         self.resolution = resolution
         self.count = 0  # births come from the map, not from a count
-        self.last_finder: str | None = None
+        self.n_states = n_states
+        self.finders: list[str] = []  # the finders' names, in order of their first discovery
+        self._rank = np.full(n_states, -1, dtype=np.int64)  # per state, its discovery rank
+        self._finder = np.full(n_states, -1, dtype=np.int64)  # per state, index in finders
+        self._found = 0
         self._cache: tuple[tuple, np.ndarray] | None = None  # (graph key, communities)
 
     @property
@@ -428,7 +437,12 @@ class CommunityCells:
         return self._cache[1] if self._cache is not None else None
 
     def discover(self, agent: str, state: int) -> bool:
-        self.last_finder = agent
+        if self._rank[state] < 0:  # first finder only (first visits may repeat a state)
+            if agent not in self.finders:
+                self.finders.append(agent)
+            self._rank[state] = self._found
+            self._finder[state] = self.finders.index(agent)
+            self._found += 1
         return False
 
     def births_at_build(
@@ -440,20 +454,40 @@ class CommunityCells:
             self._cache = (key, partition.community_labels(graph, ids, self.resolution))
         labels = self._cache[1]
         count = int(labels.max()) + 1 if labels.size else 0
-        finder = self.last_finder if self.last_finder is not None else next(iter(members), None)
-        if finder is None:
-            return []  # only map-only members: their records make no subtask
-        return [finder] * max(0, count - born)
+        if count <= born or not members:
+            return []  # no new community, or only map-only members (whose records make none)
+        rank = self._rank[ids]
+        first = np.full(count, np.iinfo(np.int64).max, dtype=np.int64)
+        np.minimum.at(first, labels[rank >= 0], rank[rank >= 0])
+        order = np.lexsort((np.arange(count), first))  # by first discovery, then label
+        finder = self._finder[ids]
+        index = {name: i for i, name in enumerate(self.finders)}
+        credits = []
+        for community in order[born:]:
+            found = finder[(labels == community) & (finder >= 0)]
+            tally = np.bincount(found, minlength=len(self.finders))
+            scores = [tally[index[m]] if m in index else 0 for m in members]
+            best = int(np.argmax(scores))  # the first of the sorted members on a tie
+            credits.append(members[best])
+        return credits
 
     def grow(self, factors: FactorPair | None, model: LayerModel, n_subtasks: int) -> FactorPair:
         raise RuntimeError("community cells are seeded by the library's partition of the map")
 
     def to_state(self) -> dict:
-        return {**self.scope.to_state(), "last_finder": self.last_finder}
+        found = np.flatnonzero(self._rank >= 0)
+        found = found[np.argsort(self._rank[found])]
+        pairs = [[int(state), self.finders[self._finder[state]]] for state in found]
+        return {**self.scope.to_state(), "cell_found": pairs}
 
     def load_state(self, header: dict) -> None:
         self.scope.load_state(header)
-        self.last_finder = header.get("last_finder")  # validated by the store
+        self.finders = []
+        self._rank[:] = -1
+        self._finder[:] = -1
+        self._found = 0
+        for state, agent in header.get("cell_found", []):  # validated by the store
+            self.discover(agent, int(state))
 
 
 # ----------------------------------------------------------------------------- registry
@@ -483,7 +517,7 @@ def make_birth_rule(
         ) from None
     scope = rule(config, n_states)
     if config.subtask_partition == "communities":
-        return CommunityCells(scope, config.partition_resolution)
+        return CommunityCells(scope, config.partition_resolution, n_states)
     return scope
 
 

@@ -565,9 +565,6 @@ def validate_content(
     agents = fields.names("agents", header["agents"], distinct=True)
     map_only = fields.names("map_only", header.get("map_only", []), allowed=agents)
     full = [a for a in agents if a not in map_only]
-    finder = header.get("last_finder")
-    if finder is not None and finder not in agents:
-        raise fields.fail("last_finder", f"None or one of the agents {agents}", repr(finder))
     # the map
     seen = fields.states("seen", n)
     values, first = np.unique(seen, return_index=True)
@@ -742,6 +739,15 @@ def validate_content(
         raise fields.fail("block_found", "a list of [state, forager] pairs", _short(block))
     fields.state_list("block_found", [pair[0] for pair in block], n)
     fields.names("block_found", [pair[1] for pair in block], allowed=full, who="full members")
+    found = header.get("cell_found", [])  # community cells: each state's first finder
+    if not isinstance(found, list) or not all(
+        isinstance(pair, list) and len(pair) == 2 for pair in found
+    ):
+        raise fields.fail("cell_found", "a list of [state, forager] pairs", _short(found))
+    fields.state_list("cell_found", [pair[0] for pair in found], n)
+    if len({pair[0] for pair in found}) != len(found):
+        raise fields.fail("cell_found", "distinct states (each found first once)", _short(found))
+    fields.names("cell_found", [pair[1] for pair in found], allowed=full, who="full members")
     order = header.get("room_order", [])
     labels = None if subtask_rooms is None else set(np.unique(subtask_rooms).tolist())
     if (

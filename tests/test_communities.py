@@ -214,7 +214,8 @@ def test_a_library_with_communities_round_trips_bit_for_bit(tmp_path):
     library, _ = _fed(COMMUNITIES, stream[:70], ["a", "b"])
     library.save(tmp_path / "lib.bin")
     resumed = SharedTaskLibrary.load(tmp_path / "lib.bin")
-    assert resumed._birth.last_finder == library._birth.last_finder is not None
+    assert resumed._birth.to_state() == library._birth.to_state()
+    assert resumed._birth.to_state()["cell_found"]  # each state's first finder is kept
     for step in stream[70:]:
         feed(library, [step])
         feed(resumed, [step])
@@ -279,7 +280,7 @@ def test_bad_arguments_are_refused_naming_what_was_expected(call, match):
     assert (graph != before).nnz == 0  # the graph is left as it was
 
 
-def test_a_checkpoint_naming_an_unknown_last_finder_is_refused(tmp_path):
+def test_a_checkpoint_naming_an_unknown_cell_finder_is_refused(tmp_path):
     from test_checkpoint_validation import edited_checkpoint
 
     passive, _, _ = env_tables(rooms_env(n_agents=1))
@@ -288,8 +289,8 @@ def test_a_checkpoint_naming_an_unknown_last_finder_is_refused(tmp_path):
     library.save(path)
 
     def rename(header, arrays):
-        header["last_finder"] = "stranger"
+        header["cell_found"][0][1] = "stranger"
 
     edited_checkpoint(path, bad, rename)
-    with pytest.raises(ValueError, match="last_finder.*'stranger'"):
+    with pytest.raises(ValueError, match="cell_found.*stranger"):
         SharedTaskLibrary.load(bad)

@@ -54,28 +54,40 @@ def _two_cliques(size: int) -> sp.csr_array:
     return sp.csr_array(dense)
 
 
-def test_community_cells_are_born_one_per_community_and_credited_to_the_last_finder():
-    graph, ids = _two_cliques(6), np.arange(12, dtype=np.int64) + 100
+def test_community_cells_are_born_one_per_community_credited_to_their_main_finder():
+    graph, ids = _two_cliques(6), np.arange(12, dtype=np.int64) + 100  # cells 100-105, 106-111
     config = OnlineConfig(partition_resolution=0.5)
     assert partition.community_labels(graph, ids, 0.5).max() == 1  # two communities
-    cells = make_birth_rule(config, 200)
 
     def known_map():
         return graph, ids
 
+    cells = make_birth_rule(config, 200)
     assert cells.labels is None
-    assert cells.births_at_build(known_map, 0, ["a", "b"]) == ["a", "a"]  # no finder yet
-    assert cells.discover("b", 101) is False  # discoveries make no subtask themselves
-    assert cells.births_at_build(known_map, 1, ["a", "b"]) == ["b"]
+    assert cells.births_at_build(known_map, 0, ["a", "b"]) == ["a", "a"]  # nobody found any
+    # b finds the second clique first, then a finds most of the first and b one state of it
+    for agent, state in [("b", 106), ("b", 107), ("a", 100), ("a", 101), ("b", 102)]:
+        assert cells.discover(agent, state) is False  # discoveries make no subtask themselves
+    cells.discover("a", 106)  # found before: its finder stays b
+    # births in the order of each community's first discovery
+    assert cells.births_at_build(known_map, 0, ["a", "b"]) == ["b", "a"]
+    assert cells.births_at_build(known_map, 1, ["a", "b"]) == ["a"]  # the last-found one
     assert cells.births_at_build(known_map, 2, ["a", "b"]) == []
-    assert cells.births_at_build(known_map, 0, []) == ["b", "b"]  # b found last
-    fresh = make_birth_rule(config, 200)
-    assert fresh.births_at_build(known_map, 0, []) == []  # only map-only members
+    assert cells.births_at_build(known_map, 0, []) == []  # only map-only members
+    assert cells.births_at_build(known_map, 1, ["c"]) == ["c"]  # no member found any: the first
     np.testing.assert_array_equal(cells.labels, partition.community_labels(graph, ids, 0.5))
-    assert cells.count == 0 and cells.to_state()["last_finder"] == "b"
+    assert cells.count == 0
+    assert cells.to_state()["cell_found"] == [
+        [106, "b"],
+        [107, "b"],
+        [100, "a"],
+        [101, "a"],
+        [102, "b"],
+    ]
     again = make_birth_rule(config, 200)
     again.load_state(cells.to_state())
     assert again.to_state() == cells.to_state()
+    assert again.births_at_build(known_map, 0, ["a", "b"]) == ["b", "a"]
     # rules born by count never read the map
     counted = make_birth_rule(OnlineConfig(subtask_partition="voronoi"), 200)
     assert counted.births_at_build(lambda: 1 / 0, 0, ["a"]) == []

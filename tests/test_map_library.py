@@ -240,7 +240,9 @@ def test_borrowed_share_is_the_visit_weighted_share_of_others_subtasks():
             counts[s] for s in range(library.n_states) if main[s] >= 0 and creators[main[s]] != a
         )
         assert result.borrowed_share[a] == pytest.approx(others / counts.sum(), rel=1e-12)
-        assert 0.0 < result.borrowed_share[a] < 1.0
+        assert 0.0 <= result.borrowed_share[a] <= 1.0  # 1: it created none of the subtasks
+    assert 0.0 < min(result.borrowed_share.values()) < 1.0  # the creators visit their own
+    assert max(result.borrowed_share.values()) > 0.0  # and others' subtasks
     for mode in ("independent", "map"):
         env = make_env(n_agents=3, max_cycles=400, n_rooms=6)
         foragers, libraries = make_foragers("online", env, 2, library=mode)
