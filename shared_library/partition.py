@@ -272,8 +272,9 @@ def _potts_moves(
     Moving node i (size n_i) into community C gains ``e(i, C) - resolution n_i N_C`` (e: edge
     weight from i to C, N_C: C's size without i). A node moves only for a strict gain over
     staying; ties between destinations go to the community whose name has the smallest
-    ``rank``; a node whose stay is a loss leaves alone when the community named after it is
-    empty. Every move raises the model's score, so the sweeps end."""
+    ``rank``; a node whose stay is a loss leaves alone, under its own name if that names no
+    community, else under the smallest free name (there is one: its community has another
+    member). Every move raises the model's score, so the sweeps end."""
     n = sizes.size
     total = np.zeros(n)
     for i in range(n):
@@ -309,14 +310,26 @@ def _potts_moves(
                 g = link[c] - resolution * sizes[i] * total[c]
                 if g > gain or (g == gain and best != own and rank[c] < rank[best]):
                     best, gain = c, g
-            if gain < 0.0 and best == own and own != i and total[i] == 0.0:
-                best = i  # alone is better than a community it does not fit
+            if gain < 0.0 and best == own:  # alone (gain 0) beats a community it does not fit
+                best = _free_name(total, i)
             total[best] += sizes[i]
             if best != own:
                 label[i] = best
                 moved = True
                 any_moved = True
     return any_moved
+
+
+@njit(cache=True)
+def _free_name(total: np.ndarray, node: int) -> int:
+    """A name for a new community of ``node`` alone: its own if free, else the smallest free
+    one (``total``: each name's community size, ``node`` already taken out)."""
+    if total[node] == 0.0:
+        return node
+    for name in range(total.size):
+        if total[name] == 0.0:
+            return name
+    return node  # unreachable: a community with another member leaves a name free
 
 
 def _moves(level: tuple, sizes, key, resolution, label) -> bool:

@@ -120,6 +120,30 @@ def _random_graphs(draw):
     return _graph(n, edges), ids, resolution
 
 
+def test_a_node_leaves_the_community_named_after_it_when_it_does_not_fit():
+    """Node 0 hangs on a 5-clique by one edge and starts in the clique's community, which is
+    named after it: staying costs 1 - 0.5 x 5 < 0, alone costs 0, so it must leave (under a
+    free name) though the community keeps its name; the clique stays whole."""
+    from shared_library.partition import _potts_moves
+
+    graph = _graph(6, [(0, 1), *_clique_edges(range(1, 6))])
+    label = np.zeros(6, dtype=np.int64)
+    order = np.arange(6, dtype=np.int64)
+    _potts_moves(
+        graph.indptr.astype(np.int64),
+        graph.indices.astype(np.int64),
+        graph.data,
+        np.ones(6),
+        order,
+        order,
+        0.5,
+        label,
+    )
+    assert label[0] not in set(label[1:].tolist()) and len(set(label[1:].tolist())) == 1
+    _, cells = np.unique(label, return_inverse=True)
+    assert _score(graph, cells, 0.5) > _score(graph, np.zeros(6, dtype=np.int64), 0.5)
+
+
 @settings(max_examples=60, deadline=None)
 @given(_random_graphs())
 def test_cells_are_connected_local_optima_and_a_function_of_the_graph(case):
