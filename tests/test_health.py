@@ -9,7 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mlmdp_marl.experiments.health import late_rate_ratio, stuck_seeds
+from mlmdp_marl.experiments.health import (
+    has_drought,
+    late_rate_ratio,
+    longest_drought,
+    stuck_seeds,
+)
 
 
 def test_stuck_seeds_are_below_a_third_of_the_median() -> None:
@@ -68,3 +73,36 @@ def test_late_rate_ratio_is_scale_free_and_matches_direct_rates(rates, scale) ->
 def test_late_rate_ratio_refuses_bad_input(steps, goals, kwargs) -> None:
     with pytest.raises(ValueError):
         late_rate_ratio(steps, goals, **kwargs)
+
+
+def test_the_longest_drought_counts_whole_intervals_after_the_first_goal():
+    marks = [1000 * k for k in range(1, 11)]
+    # no goal in the first two intervals (learning the map), then goals, a gap of 4 intervals
+    goals = [0, 0, 5, 9, 9, 9, 9, 9, 14, 20]
+    assert longest_drought(marks, goals) == 4000.0
+    assert has_drought(marks, goals) is False  # 10 x 10,000 / 20 = 5,000 steps > 4,000
+    assert has_drought(marks, goals, factor=8.0) is True  # 4,000 >= 8 x 500
+    assert longest_drought(marks, [3] * 10) == 9000.0  # every goal in the first interval
+    assert has_drought(marks, [3] * 10) is False  # 9,000 < 10 x 10,000 / 3
+    assert has_drought(marks, [30] * 10) is True  # 9,000 >= 10 x 10,000 / 30
+    assert longest_drought(marks, list(range(1, 11))) == 0.0
+    assert longest_drought(marks, [0] * 10) == 10000.0 and has_drought(marks, [0] * 10)
+    with pytest.raises(ValueError, match="not decrease"):
+        longest_drought(marks, [1, 0, 2, 3, 4, 5, 6, 7, 8, 9])
+    with pytest.raises(ValueError, match="one length"):
+        has_drought(marks, [1, 2])
+
+
+def test_a_steady_forager_has_no_drought_a_stalled_one_has():
+    """Monte Carlo: Poisson goals at a steady rate (one per 500 steps) make a drought with
+    probability about 100 e^-10 per run; the same runs with no goal over steps 20,000-30,000
+    (20 times the mean gap) always have one."""
+    rng = np.random.default_rng(5)
+    marks = np.arange(1000, 50_001, 1000)
+    flagged = 0
+    for _ in range(200):
+        arrivals = np.cumsum(rng.exponential(500.0, size=400))
+        flagged += has_drought(marks, np.searchsorted(arrivals, marks, side="right"))
+        kept = arrivals[(arrivals <= 20_000) | (arrivals > 30_000)]
+        assert has_drought(marks, np.searchsorted(kept, marks, side="right"))
+    assert flagged <= 5

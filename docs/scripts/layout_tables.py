@@ -1,4 +1,5 @@
-"""Fig. 4-style tables across layouts: goals, fraction of the sweeper, stuck runs, late decline.
+"""Fig. 4-style tables across layouts: goals, fraction of the sweeper, stuck runs, droughts,
+late decline.
 
 Usage (from the repository root)::
 
@@ -11,7 +12,8 @@ same root seed). ``DIR@TAG`` names that directory's hierarchical conditions ``NA
 the same condition run with ``--subtask-partition voronoi``), so that two versions of one
 condition can sit in one table. Per layout and condition it prints, over seeds: goals at the
 last checkpoint (mean +- s.e.m.), their fraction of the sweeper's goals on the same seed, the
-stuck runs (:func:`mlmdp_marl.experiments.health.stuck_seeds`), the late goal-rate ratio
+stuck runs (:func:`mlmdp_marl.experiments.health.stuck_seeds`), the runs with a drought
+(:func:`~mlmdp_marl.experiments.health.has_drought`), the late goal-rate ratio
 (:func:`~mlmdp_marl.experiments.health.late_rate_ratio`: last 10,000 steps against steps
 5,000-15,000; mean and the number of runs below 0.95) and, for every ``hier-weights`` row, the
 paired ratio to ``explore-tuned`` with its Wilcoxon p.
@@ -28,7 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mlmdp_marl.experiments.health import DECLINE_RATIO, late_rate_ratio, stuck_seeds
+from mlmdp_marl.experiments.health import (
+    DECLINE_RATIO,
+    has_drought,
+    late_rate_ratio,
+    longest_drought,
+    stuck_seeds,
+)
 from mlmdp_marl.experiments.stats import mean_sem, paired_test
 
 
@@ -77,6 +85,10 @@ def layout_rows(runs: dict) -> list[dict]:
         stuck = stuck_seeds(goals)
         row["stuck"] = len(stuck)
         row["stuck_seeds"] = stuck
+        dry = {s: longest_drought(*runs[condition][s]) for s in goals}
+        row["droughts"] = sum(has_drought(*runs[condition][s]) for s in goals)
+        row["drought_seeds"] = [s for s in goals if has_drought(*runs[condition][s])]
+        row["longest_drought"] = max(dry.values())
         ratios = []
         for steps, cumulative in runs[condition].values():
             if steps[-1] >= 15_000 + 10_000:
@@ -108,9 +120,9 @@ def _cell(row: dict, key: str, spec: str = ".1f") -> str:
 
 def markdown(tables: dict[str, list[dict]]) -> str:
     lines = [
-        "| layout | condition | n | goals | of sweeper | stuck | late ratio (declines) "
-        "| vs explore-tuned |",
-        "|---|---|---|---|---|---|---|---|",
+        "| layout | condition | n | goals | of sweeper | stuck | droughts (longest) "
+        "| late ratio (declines) | vs explore-tuned |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for layout, rows in tables.items():
         for row in rows:
@@ -125,7 +137,8 @@ def markdown(tables: dict[str, list[dict]]) -> str:
                 )
             lines.append(
                 f"| {layout} | {row['condition']} | {row['n']} | {_cell(row, 'goals')} | "
-                f"{_cell(row, 'of_sweeper', '.3f')} | {row['stuck']} | {late} | {versus} |"
+                f"{_cell(row, 'of_sweeper', '.3f')} | {row['stuck']} | "
+                f"{row['droughts']} ({row['longest_drought']:,.0f}) | {late} | {versus} |"
             )
     return "\n".join(lines)
 

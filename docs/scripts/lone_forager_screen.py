@@ -11,8 +11,10 @@ SEEDS: comma-separated ints (env and forager seed); LIBRARY_JSON: ``OnlineConfig
 ``'{"novelty_form": "relative", "novelty_sharpness": 30}'``); a TAG containing ``rooms`` gives
 each forager a library with the layout's rooms as its subtasks (the given-rooms ablation);
 KIND: ``online`` (default) or ``explore``. Prints goals at the end, cumulative goals every
-5,000 steps, the late-decline ratio (:func:`mlmdp_marl.experiments.health.late_rate_ratio`, at
-50,000 steps or more) and the CPU time of the run. Used for the tuning tables of docs/RESULTS.md
+5,000 steps ("g5k") and every 1,000 ("g1k"), the longest stretch without a goal
+(:func:`mlmdp_marl.experiments.health.longest_drought`), the late-decline ratio
+(:func:`mlmdp_marl.experiments.health.late_rate_ratio`, at 50,000 steps or more) and the CPU
+time of the run. Used for the tuning tables of docs/RESULTS.md
 (section "Subtasks on the known map's communities").
 """
 
@@ -30,7 +32,7 @@ import numpy as np  # noqa: E402
 from mlmdp_marl.agents.config import ForagerConfig  # noqa: E402
 from mlmdp_marl.experiments.ablations import given_rooms_library  # noqa: E402
 from mlmdp_marl.experiments.episodes import make_env, make_foragers, play_foragers  # noqa: E402
-from mlmdp_marl.experiments.health import late_rate_ratio  # noqa: E402
+from mlmdp_marl.experiments.health import late_rate_ratio, longest_drought  # noqa: E402
 from mlmdp_marl.online import OnlineConfig  # noqa: E402
 
 
@@ -63,7 +65,9 @@ def main(argv: list[str]) -> int:
             "seed": seed,
             "goals": int(goals[-1]),
             "g5k": [int(x) for x in goals[4::5]],
+            "g1k": [int(x) for x in goals],
             "late": None if late is None else round(float(late), 3),
+            "drought": longest_drought(np.array(marks), goals),
             "cpu": round(time.process_time() - start, 2),
         }
         print(json.dumps(row), flush=True)

@@ -11,6 +11,12 @@ they apply to any results directory (``results.csv``) after the fact.
   steps ``early[0] .. early[1]`` (:func:`late_rate_ratio`); a ratio below 0.95 is a decline
   (issue 14's criterion: the rate over the last 10,000 of 50,000 steps against steps
   5,000-15,000).
+- **Drought**: a stretch without a goal, after the run's first goal, of at least
+  :data:`DROUGHT_FACTOR` times the run's own mean steps per goal (:func:`has_drought`). A
+  forager collecting goals at a steady rate r goes 10 / r steps without one with probability
+  about e^-10 per gap (Poisson arrivals), so a drought is a failure, not bad luck; it catches
+  the 10,000-22,000-step stretches of the irregular world that the stuck test misses (those
+  runs still collect half the median).
 """
 
 from __future__ import annotations
@@ -19,12 +25,22 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["DECLINE_RATIO", "STUCK_FRACTION", "late_rate_ratio", "stuck_seeds"]
+__all__ = [
+    "DECLINE_RATIO",
+    "DROUGHT_FACTOR",
+    "STUCK_FRACTION",
+    "has_drought",
+    "late_rate_ratio",
+    "longest_drought",
+    "stuck_seeds",
+]
 
 STUCK_FRACTION = 1.0 / 3.0
 """A run is stuck below this fraction of its condition's median goals."""
 DECLINE_RATIO = 0.95
 """A late goal rate below this fraction of the early rate is a decline."""
+DROUGHT_FACTOR = 10.0
+"""A stretch without a goal of this many times the run's mean steps per goal is a drought."""
 
 
 def stuck_seeds(final_goals: Mapping[object, float]) -> list:
@@ -94,3 +110,50 @@ def late_rate_ratio(
     early_rate = (collected(stop) - collected(start)) / (stop - start)
     late_rate = (collected(end) - collected(end - late)) / late
     return late_rate / early_rate if early_rate > 0 else float("nan")
+
+
+def _checked_goals(checkpoints: Sequence[int], cumulative_goals: Sequence[float]):
+    steps = np.asarray(checkpoints, dtype=float)
+    goals = np.asarray(cumulative_goals, dtype=float)
+    if steps.ndim != 1 or steps.shape != goals.shape or steps.size == 0:
+        raise ValueError(
+            f"checkpoints and cumulative_goals must be 1-D of one length; got shapes "
+            f"{steps.shape} and {goals.shape}"
+        )
+    if (np.diff(steps) <= 0).any() or steps[0] <= 0:
+        raise ValueError("checkpoints must be positive and increasing")
+    if (np.diff(goals) < 0).any() or goals[0] < 0:
+        raise ValueError("cumulative_goals must be >= 0 and not decrease")
+    return steps, goals
+
+
+def longest_drought(checkpoints: Sequence[int], cumulative_goals: Sequence[float]) -> float:
+    """The longest stretch of whole checkpoint intervals without a goal after the interval of
+    the run's first goal, in steps (0 if none; the whole run if it has no goal). Read at
+    checkpoints, so a lower bound on the true gap, short by less than two intervals.
+
+    Raises:
+        ValueError: mismatched or unordered inputs.
+    """
+    steps, goals = _checked_goals(checkpoints, cumulative_goals)
+    if goals[-1] == 0:
+        return float(steps[-1])
+    edges = np.concatenate([[0.0], steps])
+    collected = np.diff(np.concatenate([[0.0], goals]))  # goals in each interval
+    first = int(np.flatnonzero(collected > 0)[0])
+    longest = run = 0.0
+    for interval in range(first + 1, collected.size):
+        run = run + (edges[interval + 1] - edges[interval]) if collected[interval] == 0 else 0.0
+        longest = max(longest, run)
+    return float(longest)
+
+
+def has_drought(
+    checkpoints: Sequence[int], cumulative_goals: Sequence[float], factor: float = DROUGHT_FACTOR
+) -> bool:
+    """True if :func:`longest_drought` is at least ``factor`` x the run's mean steps per goal
+    (its length over its goals; a run without a goal is one drought)."""
+    steps, goals = _checked_goals(checkpoints, cumulative_goals)
+    if goals[-1] == 0:
+        return True
+    return longest_drought(steps, goals) >= factor * float(steps[-1]) / float(goals[-1])
