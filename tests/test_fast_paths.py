@@ -104,7 +104,9 @@ def test_commit_of_seen_transitions_is_apply(tables, stream, buffer_size) -> Non
             library.record(agent, experience)
         library.commit()
         for agent, experience in sorted(step, key=lambda item: item[0]):
-            assert twin._apply(agent, experience) is False
+            seen = twin.n_seen
+            twin._apply(agent, experience)
+            assert twin.n_seen == seen  # nothing new to the map
         twin.commit()
         assert_snapshots_equal(snapshot(twin), snapshot(library), f"step {checked}")
         assert twin._users == library._users and twin.version == library.version
