@@ -85,17 +85,7 @@ def late_rate_ratio(
     Raises:
         ValueError: mismatched or unordered inputs, or windows outside the run.
     """
-    steps = np.asarray(checkpoints, dtype=float)
-    goals = np.asarray(cumulative_goals, dtype=float)
-    if steps.ndim != 1 or steps.shape != goals.shape or steps.size == 0:
-        raise ValueError(
-            f"checkpoints and cumulative_goals must be 1-D of one length; got shapes "
-            f"{steps.shape} and {goals.shape}"
-        )
-    if (np.diff(steps) <= 0).any() or steps[0] <= 0:
-        raise ValueError("checkpoints must be positive and increasing")
-    if (np.diff(goals) < 0).any():
-        raise ValueError("cumulative_goals must not decrease")
+    steps, goals = _checked_goals(checkpoints, cumulative_goals)
     end = float(steps[-1])
     start, stop = early
     if not 0 <= start < stop <= end or not 0 < late <= end:
@@ -113,6 +103,7 @@ def late_rate_ratio(
 
 
 def _checked_goals(checkpoints: Sequence[int], cumulative_goals: Sequence[float]):
+    """(steps, goals) as float arrays, or a ValueError saying what was expected."""
     steps = np.asarray(checkpoints, dtype=float)
     goals = np.asarray(cumulative_goals, dtype=float)
     if steps.ndim != 1 or steps.shape != goals.shape or steps.size == 0:
