@@ -17,6 +17,7 @@ __all__ = [
     "as_index_array",
     "as_positive_float",
     "as_nonnegative_array",
+    "check_positive_number",
 ]
 
 
@@ -91,6 +92,18 @@ def as_index_array(value: object, name: str, *, n_states: int) -> np.ndarray:
     if unique.size != array.size:
         raise ValueError(f"{name} must not repeat a state; got {array.size - unique.size} repeats")
     return unique
+
+
+def check_positive_number(value: object, name: str) -> None:
+    """A ``ValueError`` unless ``value`` is a finite real number > 0 (bools refused): the
+    check of positive settings (configs report every bad value as a ValueError)."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.number))
+        or not np.isfinite(value)
+        or value <= 0
+    ):
+        raise ValueError(f"{name} must be a finite number > 0; got {value!r}")
 
 
 def as_positive_float(value: object, name: str) -> float:

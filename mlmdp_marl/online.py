@@ -30,6 +30,7 @@ import scipy.sparse.linalg as spla
 from numba import njit
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
+from mlmdp_marl._validation import check_positive_number
 from mlmdp_marl.nmf import kl_divergence
 from mlmdp_marl.readonly import read_only, read_only_csr
 
@@ -198,18 +199,14 @@ class OnlineConfig:
     subtask_support: str = "any"
 
     def __post_init__(self) -> None:
-        def positive(name: str) -> None:
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float, np.number))
-                or not np.isfinite(value)
-                or value <= 0
-            ):
-                raise ValueError(f"{name} must be finite and > 0; got {value!r}")
-
-        for name in ("temperature", "boundary_mass", "higher_cost", "frontier_optimism"):
-            positive(name)
+        for name in (
+            "temperature",
+            "boundary_mass",
+            "higher_cost",
+            "frontier_optimism",
+            "partition_resolution",
+        ):
+            check_positive_number(getattr(self, name), name)
         if not 0 < self.access_scale <= 1:
             raise ValueError(f"access_scale must lie in (0, 1]; got {self.access_scale!r}")
         if not np.isfinite(self.state_reward) or self.state_reward > 0:
@@ -241,16 +238,6 @@ class OnlineConfig:
             or not 0 <= self.partition_floor <= 1
         ):
             raise ValueError(f"partition_floor must lie in [0, 1]; got {self.partition_floor!r}")
-        if (
-            isinstance(self.partition_resolution, bool)
-            or not isinstance(self.partition_resolution, (int, float, np.number))
-            or not np.isfinite(self.partition_resolution)
-            or self.partition_resolution <= 0
-        ):
-            raise ValueError(
-                "partition_resolution must be a finite number > 0; got "
-                f"{self.partition_resolution!r}"
-            )
         for name in ("nmf_threshold", "nmf_tolerance"):
             value = getattr(self, name)
             if (

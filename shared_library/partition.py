@@ -37,6 +37,7 @@ from numba import njit
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse.csgraph import breadth_first_order
 
+from mlmdp_marl._validation import check_positive_number
 from mlmdp_marl.online import SUBTASK_PARTITIONS, FactorPair
 
 __all__ = [
@@ -437,16 +438,6 @@ def _named_by_smallest(labels, ids):
     return out
 
 
-def _check_resolution(resolution: object) -> None:
-    if (
-        isinstance(resolution, bool)
-        or not isinstance(resolution, (int, float, np.number))
-        or not np.isfinite(resolution)
-        or resolution <= 0
-    ):
-        raise ValueError(f"resolution must be a finite number > 0; got {resolution!r}")
-
-
 def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) -> np.ndarray:
     """Communities of the known graph by the constant Potts model (Traag et al. 2011), with
     Louvain's moving and aggregation (Blondel et al. 2008): labels in ``[0, m)``, shape (n,).
@@ -463,7 +454,7 @@ def community_labels(graph: sp.csr_array, ids: np.ndarray, resolution: float) ->
     alone: nodes move in the order of their ids, ties go to the community of the smallest
     id, and cells are numbered by their smallest id.
     """
-    _check_resolution(resolution)
+    check_positive_number(resolution, "resolution")
     ids = np.ascontiguousarray(ids, dtype=np.int64)
     n = graph.shape[0]
     if ids.shape != (n,):
