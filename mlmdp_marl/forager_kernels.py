@@ -46,6 +46,7 @@ __all__ = [
     "desirability_row",
     "layer_desirabilities",
     "higher_layers",
+    "most_likely",
     "near_max",
     "base_tasks",
     "task_weights",
@@ -278,7 +279,9 @@ def _vector_matrix(vector: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _most_likely(p: np.ndarray) -> int:
+def most_likely(p: np.ndarray) -> int:
+    """The index of the largest entry of ``p`` > 0 (the first on a tie), -1 if none: a
+    forager's most likely state of a layer from its soft occupancy."""
     best, peak = -1, 0.0
     for j in range(p.size):
         if p[j] > peak:
@@ -336,10 +339,10 @@ def higher_layers(
             for i in range(first.shape[0]):
                 for j in range(first.shape[1]):
                     p[j] += first[i, j]
-        positions[1] = _most_likely(p)
+        positions[1] = most_likely(p)
         for layer in range(2, n_higher + 1):
             p = _vector_matrix(p, occupancies[layer - 1])
-            positions[layer] = _most_likely(p)
+            positions[layer] = most_likely(p)
         upper = np.zeros(0)
         for layer in range(n_higher, 0, -1):
             log_w = novelty_row(occupancy[layer], higher_sharpness)

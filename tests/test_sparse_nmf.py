@@ -79,7 +79,7 @@ def rel_diff(a: np.ndarray, b: np.ndarray) -> float:
 def test_copy_basis_target_is_the_thresholded_dense_basis(
     threshold, block_entries, monkeypatch
 ) -> None:
-    monkeypatch.setattr(online, "_BLOCK_ENTRIES", block_entries)  # 700: 5 columns per solve
+    monkeypatch.setattr(online, "_BLOCK_ENTRIES", block_entries)  # 700: small target blocks
     model = new_rooms_model()
     target = copy_basis_target(model, threshold)
     reference = thresholded(dense_copy_basis(model), threshold)

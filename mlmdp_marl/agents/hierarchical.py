@@ -50,6 +50,7 @@ from mlmdp_marl.forager_kernels import (
     count_units,
     draw_index,
     higher_layers,
+    most_likely,
     near_max,
     next_state_index,
     range_scaled,
@@ -255,7 +256,7 @@ def _held_instructions(
     out = factor.copy()
     holds = []
     for k, forager in enumerate(foragers):
-        position = int(np.argmax(occupancy[here[k]])) if here[k] >= 0 else -1
+        position = most_likely(occupancy[here[k]]) if here[k] >= 0 else -1
         held = forager._held
         if held is not None and held[0] == view.version and position != held[1]:
             out[k] = held[2]
